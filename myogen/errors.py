@@ -1,0 +1,18 @@
+"""Errors a user can cause and fix.
+
+Everything that is the user's fault (a bad file, a bad option, impossible
+parameters) raises :class:`MyogenError`. The CLI turns it into one line on
+stderr and exit status 2; anything else is an internal failure (status 1).
+"""
+
+
+class MyogenError(Exception):
+    """A problem with the user's input, with a message that names it."""
+
+
+class DataError(MyogenError):
+    """A recording that cannot be read or used (names the file and line)."""
+
+
+class ParameterError(MyogenError):
+    """An option or parameter with an impossible value (names the option)."""
