@@ -1,0 +1,149 @@
+"""Recording importers: one module per on-disk layout, one entry point.
+
+>>> rec = load_sources(["path/to/session"])          # format detected
+>>> rec = load_sources(["a.csv", "b.csv"], fmt="csv", class_names=("rest", "fist"))
+
+Every importer returns a :class:`myogen.recording.Recording` whose labels use
+the canonical gesture names of :mod:`myogen.gestures`. Problems with the
+input raise :class:`myogen.errors.DataError` naming the file and line; a few
+malformed lines are skipped with a :class:`MyogenWarning` (the rule is in
+``docs/data-formats.md``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+from pathlib import Path
+
+from ..errors import DataError, ParameterError
+from ..gestures import canonical_name
+from ..recording import Recording, concatenate
+from ..resources import package_file
+
+
+class MyogenWarning(UserWarning):
+    """Something in the input was odd but usable (e.g. a few skipped lines)."""
+
+
+FORMATS = ("myo-readings", "cote-allard", "libemg", "csv", "npz")
+
+# format name -> module in this package with a ``load(path, class_names)``
+_MODULES = {
+    "myo-readings": "myo_readings",
+    "cote-allard": "cote_allard",
+    "libemg": "libemg",
+    "csv": "csv_table",
+    "npz": "npz",
+}
+
+_DIR_PATTERNS = (
+    ("cote-allard", re.compile(r"classe_\d+\.dat\Z")),
+    ("libemg", re.compile(r"R_\d+_C_\d+\.csv\Z")),
+    ("myo-readings", re.compile(r"\d+\.txt\Z")),
+)
+_FILE_SUFFIXES = {".csv": "csv", ".npz": "npz"}
+
+__all__ = [
+    "FORMATS",
+    "MyogenWarning",
+    "demo_path",
+    "detect_format",
+    "load",
+    "load_sources",
+    "save_npz",
+]
+
+
+def _formats_text() -> str:
+    return ", ".join(FORMATS)
+
+
+def _dir_format(path: Path) -> str | None:
+    names = [p.name for p in path.iterdir() if p.is_file()]
+    for fmt, pattern in _DIR_PATTERNS:
+        if any(pattern.match(n) for n in names):
+            return fmt
+    return None
+
+
+def detect_format(path: str | Path) -> str:
+    """The format name (one of :data:`FORMATS`) of a file or folder.
+
+    A folder with ``classe_*.dat`` is Côté-Allard, with ``R_*_C_*.csv``
+    LibEMG, with ``<digit>.txt`` myo-readings; a ``.csv`` file is a plain
+    table, a ``.npz`` file myogen's own format.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"{path}: no such file or folder")
+    if path.is_dir():
+        fmt = _dir_format(path)
+        if fmt is not None:
+            return fmt
+        entries = sorted(path.iterdir())
+        if not entries:
+            raise DataError(f"{path}: the folder is empty (expected a recording; formats: {_formats_text()})")
+        hint = ""
+        subdirs = [p for p in entries if p.is_dir() and _dir_format(p) is not None]
+        if subdirs:
+            shown = ", ".join(p.name for p in subdirs[:6]) + (", ..." if len(subdirs) > 6 else "")
+            hint = f"; it holds session folders ({shown}): pass those instead"
+        raise DataError(
+            f"{path}: no recognised recording files in this folder "
+            f"(classe_<i>.dat, R_<rep>_C_<class>.csv or <label>.txt){hint}"
+        )
+    fmt = _FILE_SUFFIXES.get(path.suffix.lower())
+    if fmt is None:
+        raise DataError(
+            f"{path}: unknown recording format (formats: {_formats_text()}; "
+            "folders for myo-readings, cote-allard and libemg, .csv and .npz files)"
+        )
+    return fmt
+
+
+def load(path: str | Path, fmt: str | None = None, class_names: tuple[str, ...] | None = None) -> Recording:
+    """Load one file or folder (format detected when ``fmt`` is None)."""
+    path = Path(path)
+    if fmt is None:
+        fmt = detect_format(path)
+    elif fmt not in FORMATS:
+        raise ParameterError(f"--format: unknown format {fmt!r} (choose from {_formats_text()})")
+    elif not path.exists():
+        raise DataError(f"{path}: no such file or folder")
+    names = None if class_names is None else tuple(canonical_name(n) for n in class_names)
+    module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
+    return module.load(path, class_names=names)
+
+
+def load_sources(
+    paths: list[str | Path],
+    fmt: str | None = None,
+    class_names: tuple[str, ...] | None = None,
+) -> Recording:
+    """Load every path and combine them with :func:`myogen.recording.concatenate`.
+
+    Args:
+        paths: files or folders; each one is detected separately when
+            ``fmt`` is None.
+        fmt: force one format for all paths (one of :data:`FORMATS`).
+        class_names: gesture names in class-index order, for formats whose
+            labels are numbers without names (LibEMG without metadata, CSV
+            with numeric labels); the CLI's ``--gestures``.
+    """
+    paths = list(paths)
+    if not paths:
+        raise DataError("no recording given")
+    return concatenate([load(p, fmt=fmt, class_names=class_names) for p in paths])
+
+
+def save_npz(rec: Recording, path: str | Path) -> Path:
+    """Write ``rec`` in myogen's own compressed format (atomically)."""
+    from .npz import save_npz as _save
+
+    return _save(rec, path)
+
+
+def demo_path() -> Path:
+    """The bundled demo recording (cut from the MIT-licensed myo-readings set)."""
+    return package_file("data", "demo.npz")

@@ -1,0 +1,103 @@
+"""The LibEMG screen-guided-training layout.
+
+A folder holds ``R_<rep>_C_<class>.csv`` files, one line of 8
+comma-separated integers per 200 Hz sample, no label column. Class names
+come from ``metadata.json`` beside them (LibEMG writes one: keys end in the
+file name, values give ``class_name``) or, without it, from ``class_names``
+(the CLI's ``--gestures``, in class-index order). Each file is one segment.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+from ..gestures import canonical_name
+from ..recording import MYO_CHANNELS, MYO_SAMPLE_RATE, Recording
+from ._text import check_field_count, check_int8, parse_ints, read_lines, require_rows
+
+_FILE = re.compile(r"R_(\d+)_C_(\d+)\.csv\Z")
+
+
+def read_metadata(folder: Path) -> dict[str, str]:
+    """File name -> class name from ``metadata.json`` (empty if there is none)."""
+    meta = folder / "metadata.json"
+    if not meta.is_file():
+        return {}
+    try:
+        data = json.loads(meta.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"{meta}: cannot read LibEMG metadata ({exc})") from exc
+    if not isinstance(data, dict):
+        raise DataError(f"{meta}: LibEMG metadata should be a JSON object")
+    names = {}
+    for key, value in data.items():
+        if isinstance(value, dict) and "class_name" in value:
+            name = str(value["class_name"])
+            if not name.strip():
+                raise DataError(f"{meta}: empty class_name for {key!r}")
+            names[key.replace("\\", "/").rsplit("/", 1)[-1]] = name
+    return names
+
+
+def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
+    """Load one LibEMG folder."""
+    path = Path(path)
+    if not path.is_dir():
+        raise DataError(f"{path}: the LibEMG layout is a folder of R_<rep>_C_<class>.csv files")
+    files = []
+    for p in path.iterdir():
+        m = _FILE.match(p.name)
+        if m and p.is_file():
+            files.append((int(m.group(1)), int(m.group(2)), p))
+    if not files:
+        raise DataError(f"{path}: no R_<rep>_C_<class>.csv files (LibEMG layout)")
+    files.sort()
+    meta = read_metadata(path)
+
+    def name_of(cls: int, file: Path) -> str:
+        if file.name in meta:
+            return canonical_name(meta[file.name])
+        if class_names is None:
+            where = "has no entry for it" if meta else "is missing"
+            raise DataError(
+                f"{file}: no class name for class {cls} ({path / 'metadata.json'} {where}); "
+                "pass --gestures with the class names in class-index order"
+            )
+        if cls >= len(class_names):
+            raise DataError(
+                f"{file}: class {cls} has no name: --gestures lists {len(class_names)} "
+                f"name(s) ({', '.join(class_names)}), in class-index order from 0"
+            )
+        return canonical_name(class_names[cls])
+
+    names = [name_of(cls, file) for _, cls, file in files]
+    gestures: list[str] = []
+    for (_, cls, _), name in sorted(zip(files, names), key=lambda t: t[0][1]):
+        if name not in gestures:
+            gestures.append(name)
+    emg, labels, reps, segs = [], [], [], []
+    for segment, ((rep, _, file), name) in enumerate(zip(files, names)):
+        lines = read_lines(file)
+        check_field_count(lines, MYO_CHANNELS, f"{MYO_CHANNELS} channels")
+        values, numbers = parse_ints(lines, MYO_CHANNELS)
+        require_rows(lines, len(values))
+        check_int8(file, values, numbers)
+        n = len(values)
+        emg.append(values)
+        labels.append(np.full(n, gestures.index(name), dtype=np.int64))
+        reps.append(np.full(n, rep, dtype=np.int64))
+        segs.append(np.full(n, segment, dtype=np.int64))
+    return Recording(
+        emg=np.concatenate(emg).astype(np.int16),
+        labels=np.concatenate(labels),
+        repetitions=np.concatenate(reps),
+        segments=np.concatenate(segs),
+        sample_rate=MYO_SAMPLE_RATE,
+        gestures=tuple(gestures),
+        sources=(str(path),),
+    )

@@ -1,0 +1,135 @@
+"""The myo-readings layout (aljazfrancic/myo-readings-dataset).
+
+A session folder holds ``<label>.txt`` files, one line per 200 Hz sample:
+``c0,...,c7,label``. Files 1..7 alternate about 5 s of rest (label 0) and
+5 s of the file's gesture; ``0.txt`` is a minute of rest.
+
+Repetitions come from the label runs: the k-th gesture run is repetition k
+and the rest run just before it belongs to it too (a trailing rest run after
+the last gesture run joins the last repetition). ``0.txt`` is cut into as
+many equal contiguous blocks as the session has repetitions (the maximum
+over its gesture files). Each file is one segment.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DataError
+from ..recording import MYO_CHANNELS, MYO_SAMPLE_RATE, Recording
+from ._text import check_field_count, check_int8, parse_ints, read_lines, require_rows
+
+LABELS = (
+    "rest",
+    "flexion",
+    "extension",
+    "radial_deviation",
+    "ulnar_deviation",
+    "pronation",
+    "supination",
+    "fist",
+)
+
+_FILE = re.compile(r"(\d+)\.txt\Z")
+_FIELDS = MYO_CHANNELS + 1
+
+
+def session_files(folder: Path) -> list[tuple[int, Path]]:
+    """(label, path) of the ``<label>.txt`` files in ``folder``, by label."""
+    found = []
+    for p in folder.iterdir():
+        m = _FILE.match(p.name)
+        if m and p.is_file():
+            label = int(m.group(1))
+            if label >= len(LABELS):
+                raise DataError(
+                    f"{p}: no myo-readings gesture has label {label} "
+                    f"(0..{len(LABELS) - 1}: {', '.join(LABELS)})"
+                )
+            found.append((label, p))
+    if not found:
+        raise DataError(f"{folder}: no <label>.txt files (myo-readings layout)")
+    found.sort()
+    return found
+
+
+def read_file(path: Path, label: int) -> tuple[np.ndarray, np.ndarray]:
+    """(emg (n, 8), labels (n,)) of one file, checked."""
+    lines = read_lines(path)
+    check_field_count(lines, _FIELDS, f"{MYO_CHANNELS} channels and the label")
+    values, numbers = parse_ints(lines, _FIELDS)
+    require_rows(lines, len(values))
+    emg = values[:, :MYO_CHANNELS]
+    check_int8(path, emg, numbers)
+    labels = values[:, MYO_CHANNELS]
+    foreign = (labels != 0) & (labels != label)
+    if foreign.any():
+        row = int(np.flatnonzero(foreign)[0])
+        allowed = "0 (rest)" if label == 0 else f"0 (rest) or {label} ({LABELS[label]})"
+        raise DataError(
+            f"{path}, line {int(numbers[row])}: label {int(labels[row])} does not belong in this "
+            f"file (its labels must be {allowed})"
+        )
+    return emg, labels
+
+
+def gesture_repetitions(labels: np.ndarray, label: int) -> np.ndarray:
+    """Repetition index per frame of a rest/gesture file (see module doc)."""
+    active = labels == label
+    starts = active & ~np.concatenate(([False], active[:-1]))
+    runs_before = np.cumsum(starts)  # gesture runs started up to this frame
+    n_runs = int(runs_before[-1]) if len(runs_before) else 0
+    if n_runs == 0:
+        return np.zeros(len(labels), dtype=np.int64)
+    reps = np.where(active, runs_before - 1, runs_before)
+    return np.minimum(reps, n_runs - 1).astype(np.int64)
+
+
+def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
+    """Load one session folder. ``class_names`` is ignored (labels are fixed)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise DataError(f"{path}: a myo-readings session is a folder of <label>.txt files")
+    files = session_files(path)
+    parts = []
+    max_reps = 1
+    for label, file in files:
+        emg, labels = read_file(file, label)
+        if label == 0:
+            reps = None
+        else:
+            if not (labels == label).any():
+                raise DataError(
+                    f"{file}: no line is labelled {label} ({LABELS[label]}); a gesture file "
+                    "alternates rest (0) and its own gesture"
+                )
+            reps = gesture_repetitions(labels, label)
+            max_reps = max(max_reps, int(reps.max()) + 1)
+        parts.append((label, emg, labels, reps))
+
+    present = sorted({0} | {label for label, *_ in parts})
+    index = {lab: i for i, lab in enumerate(present)}
+    remap = np.zeros(len(LABELS), dtype=np.int64)
+    for lab, i in index.items():
+        remap[lab] = i
+    emg_all, lab_all, rep_all, seg_all = [], [], [], []
+    for segment, (label, emg, labels, reps) in enumerate(parts):
+        n = len(labels)
+        if reps is None:  # 0.txt: equal contiguous blocks, one per repetition
+            reps = (np.arange(n, dtype=np.int64) * max_reps) // n
+        emg_all.append(emg)
+        lab_all.append(remap[labels])
+        rep_all.append(reps)
+        seg_all.append(np.full(n, segment, dtype=np.int64))
+    return Recording(
+        emg=np.concatenate(emg_all).astype(np.int16),
+        labels=np.concatenate(lab_all),
+        repetitions=np.concatenate(rep_all),
+        segments=np.concatenate(seg_all),
+        sample_rate=MYO_SAMPLE_RATE,
+        gestures=tuple(LABELS[lab] for lab in present),
+        sources=(str(path),),
+    )

@@ -1,0 +1,177 @@
+"""Native host builds of a generated directory.
+
+* :func:`load_native` compiles the generated C with cffi (the same warnings
+  as the firmware: ``-Wall -Wextra -Wconversion -Werror``) and returns a
+  runner that turns a stream of int8 frames into result records in-process;
+* :func:`build_host_runner` builds the stand-alone ``myogen-host`` program
+  (``firmware/host/runner.c``), e.g. with sanitizers.
+
+Builds are cached by a hash of the sources and flags (``MYOGEN_CACHE_DIR``,
+default ``~/.cache/myogen``), built in a temporary directory and moved into
+place, so concurrent runs never see half a build.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .codegen import C_FILES
+from .errors import MyogenError
+from .reference import RESULT_DTYPE
+from .resources import data_dir
+
+WARNINGS = ["-std=c99", "-Wall", "-Wextra", "-Wconversion", "-Werror"]
+SANITIZERS = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer"]
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("MYOGEN_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "myogen")
+    return Path(root)
+
+
+def _digest(generated: Path, extra: list[str]) -> str:
+    h = hashlib.sha256()
+    for name in C_FILES:
+        h.update(name.encode())
+        h.update((generated / name).read_bytes())
+    host = data_dir("firmware") / "host"
+    for name in ("record.h", "runner.c"):
+        h.update((host / name).read_bytes())
+    h.update(" ".join(extra).encode())
+    h.update(sys.version.encode())
+    return h.hexdigest()[:20]
+
+
+def _check_generated(generated: Path) -> None:
+    missing = [n for n in C_FILES if not (generated / n).is_file()]
+    if missing:
+        raise MyogenError(f"{generated}: not a generated directory (missing {', '.join(missing)})")
+
+
+_CDEF = "void myogen_host_run(const int8_t *frames, uint32_t n, uint8_t *records);"
+_SOURCE = """
+#include "myogen.h"
+#include "record.h"
+void myogen_host_run(const int8_t *frames, uint32_t n, uint8_t *records)
+{
+    myogen_run_stream(frames, n, records);
+}
+"""
+
+
+class NativePredictor:
+    """The generated C, compiled for this machine and loaded through cffi."""
+
+    def __init__(self, module, channels: int):
+        self._ffi = module.ffi
+        self._lib = module.lib
+        self.channels = channels
+
+    def run(self, frames: np.ndarray) -> np.ndarray:
+        """Results (RESULT_DTYPE) for a stream of frames from power-up."""
+        frames = np.ascontiguousarray(frames, dtype=np.int8)
+        if frames.ndim != 2 or frames.shape[1] != self.channels:
+            raise MyogenError(f"expected frames of {self.channels} channels, got shape {frames.shape}")
+        out = np.zeros(len(frames), dtype=RESULT_DTYPE)
+        if len(frames):
+            self._lib.myogen_host_run(
+                self._ffi.from_buffer("int8_t[]", frames),
+                len(frames),
+                self._ffi.from_buffer("uint8_t[]", out, require_writable=True),
+            )
+        return out
+
+
+def _channels(generated: Path) -> int:
+    for line in (generated / "myogen_model.h").read_text().splitlines():
+        if line.startswith("#define MYOGEN_CHANNELS "):
+            return int(line.split()[2])
+    raise MyogenError(f"{generated}: myogen_model.h does not define MYOGEN_CHANNELS")
+
+
+_loaded: dict[str, NativePredictor] = {}
+
+
+def load_native(generated_dir: str | Path, extra_cflags: tuple[str, ...] = ("-O2",)) -> NativePredictor:
+    """Compile (or reuse) the cffi module for ``generated_dir`` and load it."""
+    import cffi
+
+    generated = Path(generated_dir).resolve()
+    _check_generated(generated)
+    flags = WARNINGS + list(extra_cflags)
+    key = _digest(generated, flags)
+    if key in _loaded:
+        return _loaded[key]
+    name = f"_myogen_native_{key}"
+    target_dir = cache_dir() / "native" / key
+    built = list(target_dir.glob(f"{name}*.so")) + list(target_dir.glob(f"{name}*.pyd"))
+    if not built:
+        target_dir.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=target_dir.parent))
+        try:
+            src = tmp / "src"
+            src.mkdir()
+            for n in C_FILES:
+                shutil.copy(generated / n, src / n)
+            shutil.copy(data_dir("firmware") / "host" / "record.h", src / "record.h")
+            ffi = cffi.FFI()
+            ffi.cdef(_CDEF)
+            ffi.set_source(
+                name,
+                _SOURCE,
+                sources=[str(src / "myogen.c")],
+                include_dirs=[str(src)],
+                extra_compile_args=flags,
+            )
+            try:
+                ffi.compile(tmpdir=str(tmp), verbose=False)
+            except Exception as exc:  # a compiler error is a problem with the generated C
+                raise MyogenError(f"{generated}: native build failed: {exc}") from None
+            if target_dir.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                os.replace(tmp, target_dir)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        built = list(target_dir.glob(f"{name}*.so")) + list(target_dir.glob(f"{name}*.pyd"))
+    spec = importlib.util.spec_from_file_location(name, built[0])
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    predictor = NativePredictor(module, _channels(generated))
+    _loaded[key] = predictor
+    return predictor
+
+
+def build_host_runner(generated_dir: str | Path, out_path: str | Path, sanitize: bool = False, cc: str = "cc") -> Path:
+    """Build the stand-alone ``myogen-host INPUT OUTPUT`` program."""
+    generated = Path(generated_dir).resolve()
+    _check_generated(generated)
+    host = data_dir("firmware") / "host"
+    flags = WARNINGS + ["-O1" if sanitize else "-O2", "-g"] + (SANITIZERS if sanitize else [])
+    cmd = [cc, *flags, "-I", str(generated), "-I", str(host), str(host / "runner.c"), str(generated / "myogen.c"), "-o", str(out_path)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise MyogenError(f"host runner build failed:\n{proc.stderr[-2000:]}")
+    return Path(out_path)
+
+
+def run_host_runner(runner: str | Path, frames: np.ndarray, timeout: float = 600) -> np.ndarray:
+    """Run a built ``myogen-host`` on frames; results as RESULT_DTYPE."""
+    frames = np.ascontiguousarray(frames, dtype=np.int8)
+    with tempfile.TemporaryDirectory(prefix="myogen-host-") as tmp:
+        src, dst = Path(tmp) / "in.bin", Path(tmp) / "out.bin"
+        src.write_bytes(frames.tobytes())
+        proc = subprocess.run([str(runner), str(src), str(dst)], capture_output=True, text=True, timeout=timeout)
+        if proc.returncode != 0:
+            raise MyogenError(f"{runner} exited with {proc.returncode}:\n{proc.stderr[-4000:]}")
+        return np.frombuffer(dst.read_bytes(), dtype=RESULT_DTYPE).copy()

@@ -1,0 +1,120 @@
+"""Rest gate and proportional scale (DESIGN.md section 1, steps 3, 4 and 7).
+
+* magnitude ``m`` = mean of the channel envelopes;
+* ``t0`` = mean training magnitude of the rest class, threshold ``t = g * t0``:
+  below it the output is rest with scale 0;
+* ``m0 = t / v``; for the winning gesture c,
+  ``s = clip((m - m0) / (m_max[c] - m0), 0, 1)`` with ``m_max[c]`` the mean
+  training magnitude of gesture c.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import DataError, ParameterError
+
+
+def magnitude(envelope: np.ndarray) -> np.ndarray:
+    """Mean over channels of the envelope (raw units)."""
+    return np.asarray(envelope, dtype=np.float64).mean(axis=1)
+
+
+@dataclass(frozen=True)
+class RestGate:
+    """Fitted rest threshold and per-gesture magnitudes."""
+
+    gain: float
+    offset_divisor: float
+    rest_index: int | None  # index of the rest gesture, None if the model has none
+    rest_magnitude: float  # t0
+    gesture_magnitude: tuple[float, ...]  # m_max per gesture (rest included, unused)
+
+    @property
+    def enabled(self) -> bool:
+        return self.rest_index is not None and self.gain > 0
+
+    @property
+    def threshold(self) -> float:
+        """t = g * t0 (0 when the gate is off)."""
+        return self.gain * self.rest_magnitude if self.enabled else 0.0
+
+    @property
+    def offset(self) -> float:
+        """m0 = t / v: the magnitude at which the proportional scale starts."""
+        return self.threshold / self.offset_divisor
+
+    @classmethod
+    def fit(
+        cls,
+        mag: np.ndarray,
+        labels: np.ndarray,
+        n_gestures: int,
+        rest_index: int | None,
+        gain: float = 2.5,
+        offset_divisor: float = 5.0,
+    ) -> "RestGate":
+        check_gate_parameters(gain, offset_divisor)
+        means = []
+        for c in range(n_gestures):
+            sel = mag[labels == c]
+            if sel.size == 0:
+                raise DataError(f"gesture index {c} has no training samples")
+            means.append(float(sel.mean()))
+        t0 = means[rest_index] if rest_index is not None else 0.0
+        return cls(
+            gain=float(gain),
+            offset_divisor=float(offset_divisor),
+            rest_index=rest_index,
+            rest_magnitude=t0,
+            gesture_magnitude=tuple(means),
+        )
+
+    def is_rest(self, mag: np.ndarray) -> np.ndarray:
+        """Frames the gate sends to rest (``m < t``)."""
+        if not self.enabled:
+            return np.zeros(np.shape(mag), dtype=bool)
+        return np.asarray(mag) < self.threshold
+
+    def scale(self, mag: np.ndarray, gesture: np.ndarray) -> np.ndarray:
+        """Proportional scale 0..1 for each frame's winning gesture (rest → 0)."""
+        mag = np.asarray(mag, dtype=np.float64)
+        gesture = np.asarray(gesture)
+        top = np.asarray(self.gesture_magnitude)[gesture]
+        span = top - self.offset
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = np.where(span > 0, (mag - self.offset) / span, np.where(mag > self.offset, 1.0, 0.0))
+        s = np.clip(s, 0.0, 1.0)
+        if self.rest_index is not None:
+            s = np.where(gesture == self.rest_index, 0.0, s)
+        return s
+
+    def to_dict(self) -> dict:
+        return {
+            "gain": self.gain,
+            "offset_divisor": self.offset_divisor,
+            "rest_index": self.rest_index,
+            "rest_magnitude": self.rest_magnitude,
+            "threshold": self.threshold,
+            "offset": self.offset,
+            "gesture_magnitude": list(self.gesture_magnitude),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "RestGate":
+        return cls(
+            gain=float(d["gain"]),
+            offset_divisor=float(d["offset_divisor"]),
+            rest_index=None if d["rest_index"] is None else int(d["rest_index"]),
+            rest_magnitude=float(d["rest_magnitude"]),
+            gesture_magnitude=tuple(float(v) for v in d["gesture_magnitude"]),
+        )
+
+
+def check_gate_parameters(gain: float, offset_divisor: float) -> None:
+    if not (np.isfinite(gain) and gain >= 0):
+        raise ParameterError(f"--gain must be a non-negative number, got {gain}")
+    if not (np.isfinite(offset_divisor) and offset_divisor > 0):
+        raise ParameterError(f"--offset-divisor must be a positive number, got {offset_divisor}")
