@@ -88,12 +88,25 @@ def gesture_repetitions(labels: np.ndarray, label: int) -> np.ndarray:
     return np.minimum(reps, n_runs - 1).astype(np.int64)
 
 
-def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
-    """Load one session folder. ``class_names`` is ignored (labels are fixed)."""
+def load(
+    path: Path,
+    class_names: tuple[str, ...] | None = None,
+    *,
+    only: tuple[int, ...] | None = None,
+) -> Recording:
+    """Load one session folder. ``class_names`` is ignored (labels are fixed).
+
+    ``only`` restricts the import to those ``<label>.txt`` files.
+    """
     path = Path(path)
     if not path.is_dir():
         raise DataError(f"{path}: a myo-readings session is a folder of <label>.txt files")
     files = session_files(path)
+    if only is not None:
+        missing = sorted(set(only) - {label for label, _ in files})
+        if missing:
+            raise DataError(f"{path}: no file {', '.join(f'{m}.txt' for m in missing)}")
+        files = [(label, p) for label, p in files if label in only]
     parts = []
     max_reps = 1
     for label, file in files:

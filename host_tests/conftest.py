@@ -1,0 +1,33 @@
+"""Shared fixtures for the host tests."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def _shared_datasets_location() -> Path:
+    env = os.environ.get("MYOGEN_SHARED_DATASETS")
+    return Path(env) if env else REPO_ROOT.parent / "shared" / "datasets"
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """The repository checkout the tests run from."""
+    return REPO_ROOT
+
+
+@pytest.fixture(scope="session")
+def shared_datasets() -> Path:
+    """The read-only real recordings (``../shared/datasets`` or $MYOGEN_SHARED_DATASETS)."""
+    location = _shared_datasets_location()
+    if not location.is_dir():
+        pytest.skip(
+            f"real Myo datasets not found at {location} "
+            "(set MYOGEN_SHARED_DATASETS to the folder holding myo-readings-subset/ etc.)"
+        )
+    return location
