@@ -101,6 +101,14 @@ class FixedModel:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n"
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "FixedModel":
+        d = dict(d)
+        d["prototypes"] = tuple(tuple(int(v) for v in p) for p in d["prototypes"])
+        for key in ("gestures", "coefficients", "prototype_gesture", "mmax_q23", "scale_recip", "notes"):
+            d[key] = tuple(d[key])
+        return cls(**d)
+
     def fingerprint(self) -> str:
         """sha256 of the integer model (what the generated C is made from)."""
         blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":")).encode()

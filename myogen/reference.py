@@ -84,9 +84,10 @@ class ReferencePredictor:
             v = np.where(den[:, None] > 0, c_div(num, safe[:, None]), 0)
         return np.clip(v, m.vmin, m.vmax)
 
-    def nearest(self, v: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    def nearest(self, v: np.ndarray) -> np.ndarray:
         """Index of the nearest prototype (first minimum = lowest index)."""
         out = np.empty(len(v), dtype=np.int64)
+        chunk = max(1, (1 << 23) // self.prototypes.size)  # ~64 MB of int64 differences
         for start in range(0, len(v), chunk):
             diff = v[start : start + chunk, None, :] - self.prototypes[None, :, :]
             if self.model.metric == "euclidean":
@@ -100,8 +101,12 @@ class ReferencePredictor:
 
     def step_many(self, frames: np.ndarray) -> np.ndarray:
         """Run frames (n, channels) int8 through the predictor; RESULT_DTYPE array."""
+        return self.decide(self.envelope(frames))
+
+    def decide(self, env: np.ndarray) -> np.ndarray:
+        """Everything after the filter, for Q31 envelopes (n, channels); stateless."""
         m = self.model
-        env = self.envelope(frames)
+        env = np.asarray(env, dtype=np.int64)
         total = env.sum(axis=1)
         mag = total >> 3
         v = self.features(env)
@@ -118,7 +123,7 @@ class ReferencePredictor:
         scale = np.where(num > 0, np.minimum(scaled, np.uint64(32767)).astype(np.int64), 0)
         if m.rest_index >= 0:
             scale = np.where(gesture == m.rest_index, 0, scale)
-        out = np.zeros(len(frames), dtype=RESULT_DTYPE)
+        out = np.zeros(len(env), dtype=RESULT_DTYPE)
         out["gesture"] = gesture
         out["scale_q15"] = scale
         out["prototype"] = prototype

@@ -1,0 +1,76 @@
+"""Synthetic float models and streams for the equivalence tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from myogen.envelope import LowpassDesign
+from myogen.model import Model
+from myogen.proportional import RestGate
+
+GESTURES = ("rest", "flexion", "extension", "pronation", "supination", "fist")
+
+
+def make_model(
+    seed: int = 0,
+    n_prototypes: int = 7,
+    metric: str = "euclidean",
+    normalization: str = "none",
+    gain: float = 2.5,
+    rest_magnitude: float = 3.0,
+    extremes: bool = False,
+    ties: bool = False,
+    gestures: tuple[str, ...] = GESTURES,
+) -> Model:
+    """A model with random prototypes in the feature range of ``normalization``."""
+    rng = np.random.default_rng(seed)
+    g = len(gestures)
+    hi = {"none": 60.0, "l1": 3.0, "l2": 1.0, "max": 1.0}[normalization]
+    protos = rng.uniform(0, hi, (n_prototypes, 8))
+    if extremes:
+        # beyond the range on purpose: the quantiser must clip into [VMIN, VMAX]
+        protos[0] = 1e6
+        protos[-1] = -1e6
+        protos[n_prototypes // 2, ::2] = -1e6
+    labels = np.arange(n_prototypes) % g
+    if ties and n_prototypes >= 2:
+        protos[1] = protos[0]  # identical prototypes, different labels: index 0 must win
+        labels[1] = (labels[0] + 1) % g
+    gate = RestGate(
+        gain=gain,
+        offset_divisor=5.0,
+        rest_index=0 if "rest" in gestures else None,
+        rest_magnitude=rest_magnitude,
+        gesture_magnitude=tuple(rng.uniform(rest_magnitude * 2, 40, g)),
+    )
+    return Model(
+        gestures=gestures,
+        channels=8,
+        design=LowpassDesign(200.0),
+        normalization=normalization,
+        metric=metric,
+        prototypes=protos,
+        prototype_labels=labels,
+        gate=gate,
+    )
+
+
+def make_stream(seed: int = 0, n: int = 5000) -> np.ndarray:
+    """int8 frames: random walks, silence, full-scale runs of -128 and 127."""
+    rng = np.random.default_rng(seed)
+    parts = []
+    while sum(len(p) for p in parts) < n:
+        kind = rng.integers(0, 5)
+        length = int(rng.integers(50, 600))
+        if kind == 0:
+            parts.append(rng.integers(-128, 128, (length, 8)))
+        elif kind == 1:
+            parts.append(np.zeros((length, 8), dtype=np.int64))
+        elif kind == 2:
+            parts.append(np.full((length, 8), -128))
+        elif kind == 3:
+            parts.append(np.full((length, 8), 127))
+        else:
+            amp = rng.uniform(0, 128, 8)
+            parts.append(np.clip(np.rint(rng.normal(0, 1, (length, 8)) * amp), -128, 127))
+    return np.concatenate(parts)[:n].astype(np.int8)

@@ -1,0 +1,200 @@
+"""Quantiser, reference predictor and generated C: bit for bit on the host."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from myogen.codegen import render, write_generated
+from myogen.envelope import INPUT_SHIFT
+from myogen.errors import DataError
+from myogen.native import build_host_runner, load_native, run_host_runner
+from myogen.quantize import FixedModel, quantize
+from myogen.reference import NO_PROTOTYPE, ReferencePredictor, c_div, isqrt_u32, predict_stream
+
+from synthetic import make_model, make_stream
+
+NORMALIZATIONS = ("none", "l1", "l2", "max")
+METRICS = ("euclidean", "manhattan", "chebyshev")
+
+
+def _native_equals_reference(tmp_path, fixed: FixedModel, frames: np.ndarray) -> np.ndarray:
+    gen = write_generated(fixed, tmp_path / f"gen-{fixed.fingerprint()[:12]}")
+    ref = predict_stream(fixed, frames)
+    nat = load_native(gen).run(frames)
+    bad = np.flatnonzero(ref != nat)
+    assert bad.size == 0, f"first mismatch at frame {bad[0]}: reference {ref[bad[0]]} native {nat[bad[0]]}"
+    return ref
+
+
+@pytest.mark.parametrize("normalization", NORMALIZATIONS)
+@pytest.mark.parametrize("metric", METRICS)
+def test_every_variant_is_bit_exact(tmp_path, normalization, metric):
+    fixed = quantize(make_model(seed=3, metric=metric, normalization=normalization))
+    ref = _native_equals_reference(tmp_path, fixed, make_stream(seed=11, n=20000))
+    # the stream exercises both the gate and more than one gesture
+    assert (ref["prototype"] == NO_PROTOTYPE).any()
+    assert len(np.unique(ref["gesture"])) >= 2
+
+
+def test_64_bit_accumulator_variant_is_bit_exact(tmp_path):
+    fixed = quantize(make_model(seed=4), accumulator_bits=64)
+    assert fixed.accumulator_bits == 64 and fixed.distance_bound > 2**31
+    _native_equals_reference(tmp_path, fixed, make_stream(seed=5, n=10000))
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    seed=st.integers(0, 2**16),
+    n_prototypes=st.integers(1, 40),
+    metric=st.sampled_from(METRICS),
+    normalization=st.sampled_from(NORMALIZATIONS),
+    gain=st.sampled_from([0.0, 1.0, 2.5, 6.0]),
+    rest_magnitude=st.floats(0.05, 20.0),
+    extremes=st.booleans(),
+    ties=st.booleans(),
+    accumulator=st.sampled_from([None, 64]),
+)
+def test_hypothesis_models_and_streams(
+    tmp_path, seed, n_prototypes, metric, normalization, gain, rest_magnitude, extremes, ties, accumulator
+):
+    model = make_model(
+        seed=seed, n_prototypes=max(n_prototypes, 2 if ties else 1), metric=metric,
+        normalization=normalization, gain=gain, rest_magnitude=rest_magnitude, extremes=extremes, ties=ties,
+    )
+    fixed = quantize(model, accumulator_bits=accumulator)
+    _native_equals_reference(tmp_path, fixed, make_stream(seed=seed, n=3000))
+
+
+def test_ties_go_to_the_lowest_prototype_index(tmp_path):
+    fixed = quantize(make_model(seed=8, ties=True, gain=0.0))
+    ref = _native_equals_reference(tmp_path, fixed, make_stream(seed=2, n=8000))
+    assert 1 not in set(ref["prototype"].tolist())  # prototype 1 duplicates 0 and never wins
+    assert fixed.prototypes[0] == fixed.prototypes[1]
+
+
+def test_prototypes_beyond_the_range_are_clipped_and_noted():
+    fixed = quantize(make_model(seed=1, extremes=True))
+    p = fixed.prototype_array()
+    assert p.max() == fixed.vmax and p.min() == fixed.vmin
+    assert any("clipped" in note for note in fixed.notes)
+
+
+@pytest.mark.parametrize("normalization", NORMALIZATIONS)
+@pytest.mark.parametrize("metric", METRICS)
+def test_distance_bound_is_the_true_worst_case(normalization, metric):
+    fixed = quantize(make_model(metric=metric, normalization=normalization))
+    d = fixed.channels
+    worst = fixed.vmax - fixed.vmin
+    expected = {"euclidean": d * worst * worst, "manhattan": d * worst, "chebyshev": worst}[metric]
+    assert fixed.distance_bound == expected
+    assert worst <= 32767
+    if fixed.accumulator_bits == 32:
+        assert fixed.distance_bound <= 2**31 - 1
+    # the feature range really contains every envelope the filter can produce
+    assert fixed.envelope_max < 2**31 and fixed.envelope_min > -(2**31)
+    if normalization == "none":
+        assert fixed.vmin <= fixed.envelope_min >> fixed.feature_shift
+        assert fixed.vmax >= fixed.envelope_max >> fixed.feature_shift
+
+
+def test_gate_threshold_has_no_off_by_one():
+    """S < GATE_SUM exactly when the float magnitude m < t."""
+    model = make_model(rest_magnitude=3.3)
+    fixed = quantize(model)
+    t = model.gate.threshold
+    for total in (fixed.gate_sum - 2, fixed.gate_sum - 1, fixed.gate_sum, fixed.gate_sum + 1):
+        m = total / 8 / 2**INPUT_SHIFT
+        assert (total < fixed.gate_sum) == (m < t)
+
+
+def test_full_scale_input_never_overflows_and_scales_to_one(tmp_path):
+    fixed = quantize(make_model(seed=6, gain=0.5))
+    frames = np.concatenate([np.full((3000, 8), -128), np.full((3000, 8), 127)]).astype(np.int8)
+    ref = _native_equals_reference(tmp_path, fixed, frames)
+    settled = ref[2000:3000]
+    assert np.all(settled["magnitude"] == settled["magnitude"][0])
+    assert abs(settled["magnitude"][0] / 2**INPUT_SHIFT - 128) < 0.01
+    non_rest = settled[settled["gesture"] != 0]
+    assert np.all(non_rest["scale_q15"] == 32767)
+
+
+def test_reference_can_be_fed_in_pieces():
+    fixed = quantize(make_model(seed=9))
+    frames = make_stream(seed=9, n=6000)
+    whole = predict_stream(fixed, frames)
+    ref = ReferencePredictor(fixed)
+    parts = np.concatenate([ref.step_many(frames[:1000]), ref.step_many(frames[1000:])])
+    assert np.array_equal(whole, parts)
+
+
+def test_reference_rejects_bad_frames():
+    ref = ReferencePredictor(quantize(make_model()))
+    with pytest.raises(DataError):
+        ref.step_many(np.zeros((10, 7), dtype=np.int8))
+    with pytest.raises(DataError):
+        ref.step_many(np.full((10, 8), 300))
+
+
+def test_c_division_and_integer_sqrt_helpers():
+    a = np.array([7, -7, 7, -7, 0, -1])
+    b = np.array([2, 2, -2, -2, 5, 3])
+    assert c_div(a, b).tolist() == [3, -3, -3, 3, 0, 0]
+    x = np.array([0, 1, 2, 3, 4, 15, 16, 17, 2**32 - 1, (2**16 - 1) ** 2, (2**16 - 1) ** 2 - 1])
+    r = isqrt_u32(x)
+    assert np.all(r * r <= x) and np.all((r + 1) * (r + 1) > x)
+
+
+def test_generation_is_deterministic(tmp_path):
+    a = render(quantize(make_model(seed=12)))
+    b = render(quantize(make_model(seed=12)))
+    assert a == b
+    c = render(quantize(make_model(seed=13)))
+    assert a["myogen_model.h"] != c["myogen_model.h"]
+    first = write_generated(quantize(make_model(seed=12)), tmp_path / "one")
+    second = write_generated(quantize(make_model(seed=12)), tmp_path / "two")
+    for name in a:
+        assert (first / name).read_bytes() == (second / name).read_bytes()
+
+
+def test_header_states_banner_bound_and_tables():
+    fixed = quantize(make_model(seed=2))
+    header = render(fixed)["myogen_model.h"]
+    assert f"Generated by myogen {fixed.myogen_version} from model {fixed.model_hash}" in header
+    assert f"MYOGEN_DISTANCE_BOUND UINT64_C({fixed.distance_bound})" in header
+    assert "_Static_assert" in header and "[0] = {" in header
+    assert "static const int16_t myogen_prototypes[MYOGEN_PROTOTYPES][MYOGEN_CHANNELS]" in header
+    for i, g in enumerate(fixed.gestures):
+        assert f'[{i}] = "{g}",' in header
+    c = render(fixed)["myogen.c"]
+    import re
+
+    code = re.sub(r"/\*.*?\*/", "", c, flags=re.S)  # comments may say "no floating point"
+    assert not re.search(r"\b(float|double|malloc|free)\b", code)
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no host C compiler (cc) on PATH")
+@pytest.mark.parametrize("normalization", NORMALIZATIONS)
+@pytest.mark.parametrize("metric", METRICS)
+def test_generated_directory_compiles_on_its_own(tmp_path, normalization, metric):
+    gen = write_generated(quantize(make_model(metric=metric, normalization=normalization)), tmp_path / "g")
+    cmd = "cc -std=c99 -Wall -Wextra -Wconversion -Werror -c *.c"
+    proc = subprocess.run(cmd, shell=True, cwd=gen, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no host C compiler (cc) on PATH")
+@pytest.mark.parametrize("normalization", ["none", "l2"])
+def test_sanitized_host_build_runs_clean_and_agrees(tmp_path, normalization):
+    for accumulator in (None, 64):
+        fixed = quantize(make_model(seed=5, normalization=normalization), accumulator_bits=accumulator)
+        gen = write_generated(fixed, tmp_path / f"g{accumulator}")
+        runner = build_host_runner(gen, tmp_path / f"host{accumulator}", sanitize=True)
+        frames = make_stream(seed=21, n=20000)
+        out = run_host_runner(runner, frames)  # a sanitizer report exits non-zero and raises
+        assert np.array_equal(out, predict_stream(fixed, frames))
