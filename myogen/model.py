@@ -151,9 +151,10 @@ def load_model(path: str | Path) -> Model:
     return Model.from_dict(d, where=str(path))
 
 
-def nearest_prototype(x: np.ndarray, prototypes: np.ndarray, metric: str, chunk: int = 8192) -> np.ndarray:
+def nearest_prototype(x: np.ndarray, prototypes: np.ndarray, metric: str) -> np.ndarray:
     """Index of the nearest prototype per row (lowest index wins ties)."""
     out = np.empty(len(x), dtype=np.int64)
+    chunk = max(1, (1 << 23) // max(1, prototypes.size))
     for start in range(0, len(x), chunk):
         diff = x[start : start + chunk, None, :] - prototypes[None, :, :]
         if metric == "euclidean":

@@ -15,7 +15,7 @@ import numpy as np
 
 from .baselines import RFFRidgeClassifier, RidgeClassifier
 from .crossval import leave_one_repetition_out
-from .envelope import LowpassDesign, envelope_fixed, envelope_float
+from .envelope import RAW_PER_Q31, LowpassDesign, envelope_fixed, envelope_float
 from .errors import ParameterError
 from .knn import KNNClassifier
 from .metrics import active_error, balanced_accuracy, confusion_matrix, instability
@@ -199,6 +199,25 @@ def _classifier_predict(method: str, x_tr, y_tr, x_te, config: TrainingConfig, r
     return clf.fit(x_tr, y_tr).predict(x_te)
 
 
+def _fixed_point_predict(feats: Features, config: TrainingConfig, protos, labels, gate: RestGate, te) -> np.ndarray:
+    """Predictions of the quantised fold model, by the bit-exact reference."""
+    from .quantize import quantize
+    from .reference import ReferencePredictor
+
+    model = Model(
+        gestures=feats.gestures,
+        channels=feats.envelope.shape[1],
+        design=feats.design,
+        normalization=config.normalize,
+        metric=config.metric,
+        prototypes=np.asarray(protos, dtype=np.float64),
+        prototype_labels=np.asarray(labels, dtype=np.int64),
+        gate=gate,
+    )
+    env_q31 = np.rint(feats.envelope[te] * RAW_PER_Q31).astype(np.int64)
+    return ReferencePredictor(quantize(model)).decide(env_q31)["gesture"].astype(np.int64)
+
+
 def _scores(y_true, y_pred, n_classes, rest_index) -> dict:
     return {
         "accuracy": float(np.mean(y_true == y_pred)),
@@ -211,13 +230,16 @@ def evaluate(
     config: TrainingConfig,
     methods: tuple[str, ...] = METHODS,
     progress: Callable[[str], None] | None = None,
+    with_fixed: bool = True,
 ) -> dict:
     """Leave-one-repetition-out CV of each method, reduction on training folds only.
 
     For each method: mean accuracy and balanced accuracy over folds of the
     whole configured pipeline (rest gate included when ``gain > 0``), the
     same without the gate, per-fold figures, confusion matrix (summed over
-    folds), active error and instability.
+    folds), active error and instability. For the 1-NN methods also the
+    accuracy of the quantised model on the same folds (``accuracy_fixed``):
+    what the firmware would score, to state what quantisation costs.
     """
     config.check()
     for m in methods:
@@ -236,20 +258,34 @@ def evaluate(
             if progress:
                 progress(f"{method} fold {fold_no + 1}/{len(folds)}")
             gate = RestGate.fit(mag_all[tr], feats.labels[tr], n_classes, rest, config.gain, config.offset_divisor)
-            raw = _classifier_predict(method, x_all[tr], feats.labels[tr], x_all[te], config, rest)
+            y = feats.labels[te]
+            fixed = None
+            if method in REDUCTION_OF_METHOD:
+                kind = REDUCTION_OF_METHOD[method]
+                protos, labels = fit_prototypes(x_all[tr], feats.labels[tr], kind, config)
+                k = config.k if kind == "none" else 1
+                clf = KNNClassifier(k=k, metric=config.metric, weighting=config.weighting).fit(protos, labels)
+                raw = clf.predict(x_all[te])
+                if k == 1 and with_fixed:
+                    fixed = _fixed_point_predict(feats, config, protos, labels, gate, te)
+            else:
+                raw = _classifier_predict(method, x_all[tr], feats.labels[tr], x_all[te], config, rest)
             gated = raw.copy()
             if gate.enabled:
                 gated[gate.is_rest(mag_all[te])] = rest
-            y = feats.labels[te]
             confusion += confusion_matrix(y, gated, n_classes)
             fold = {"repetition": int(feats.repetitions[te][0]), "test_frames": int(len(te))}
             fold.update(_scores(y, gated, n_classes, rest))
             ungated = _scores(y, raw, n_classes, rest)
             fold["accuracy_no_gate"] = ungated["accuracy"]
             fold["balanced_accuracy_no_gate"] = ungated["balanced_accuracy"]
+            if fixed is not None:
+                fixed_scores = _scores(y, fixed, n_classes, rest)
+                fold["accuracy_fixed"] = fixed_scores["accuracy"]
+                fold["balanced_accuracy_fixed"] = fixed_scores["balanced_accuracy"]
             if rest is not None:
                 fold["active_error"] = float(active_error(y, gated, rest))
-            fold["instability"] = float(instability(gated))
+            fold["instability"] = float(instability(y, gated))
             per_fold.append(fold)
         summary = {
             key: float(np.mean([f[key] for f in per_fold]))
