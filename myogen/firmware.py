@@ -1,0 +1,408 @@
+"""Build the MK22 and QEMU firmware images and check what they contain.
+
+The images are built by CMake (``cmake/``) from ``firmware/`` and a generated
+directory (``myogen.h``, ``myogen_model.h``, ``myogen.c``) with the GNU Arm
+toolchain::
+
+    paths = build_firmware("generated/", "out/", board="mk22")
+    check_fcf(paths["bin"])                # FSEC at 0x40C must be 0xFE
+    size_report(paths["elf"])              # {'text', 'data', 'bss', 'flash', 'ram'}
+    stack_usage(paths["su"])               # from -fstack-usage / -fcallgraph-info
+
+Everything a user can get wrong (a missing tool, a generated directory that
+does not compile, an image that would lock the MCU) raises
+:class:`~myogen.errors.MyogenError` with a message that says what happened.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Iterable, Sequence, Union
+
+from .errors import MyogenError
+from .resources import data_dir
+
+BOARDS = ("mk22", "qemu")
+
+#: Kinetis Flash Configuration Field: address, length, offset of FSEC, the one safe FSEC value.
+FCF_ADDRESS = 0x400
+FCF_LENGTH = 0x10
+FSEC_ADDRESS = 0x40C
+FSEC_UNSECURED = 0xFE
+
+#: MK22FN1M0 memory map.
+MK22_FLASH = (0x00000000, 0x00100000)
+MK22_SRAM = (0x1FFF0000, 0x20010000)  # SRAM_L (64 KB) followed by SRAM_U (64 KB)
+MK22_CODE_START = 0x410
+
+BUILD_TOOLS = ("cmake", "arm-none-eabi-gcc", "arm-none-eabi-objcopy", "arm-none-eabi-size")
+QEMU_TOOLS = ("qemu-system-arm",)
+
+_ERROR_TAIL_LINES = 60
+
+
+def missing_tools(tools: Iterable[str] = BUILD_TOOLS) -> list[str]:
+    """The executables among ``tools`` that are not on PATH."""
+    return [t for t in tools if shutil.which(t) is None]
+
+
+def arm_toolchain_available() -> bool:
+    """True when CMake and arm-none-eabi-gcc/objcopy/size are all on PATH."""
+    return not missing_tools(BUILD_TOOLS)
+
+
+def qemu_available() -> bool:
+    """True when qemu-system-arm is on PATH."""
+    return not missing_tools(QEMU_TOOLS)
+
+
+def _tail(text: str, lines: int = _ERROR_TAIL_LINES) -> str:
+    rows = text.strip().splitlines()
+    return "\n".join(rows[-lines:])
+
+
+def _run(cmd: Sequence[str], what: str, timeout: float) -> str:
+    try:
+        proc = subprocess.run(
+            list(cmd), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=timeout
+        )
+    except FileNotFoundError as exc:
+        raise MyogenError(f"{what}: {cmd[0]} not found ({exc})") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise MyogenError(f"{what}: timed out after {timeout:.0f} s") from exc
+    if proc.returncode != 0:
+        raise MyogenError(f"{what} failed (exit {proc.returncode}):\n{_tail(proc.stdout)}")
+    return proc.stdout
+
+
+def build_firmware(
+    generated_dir: Union[str, os.PathLike],
+    out_dir: Union[str, os.PathLike],
+    board: str,
+    build_dir: Union[str, os.PathLike, None] = None,
+    *,
+    cmake_args: Sequence[str] = (),
+    generated_werror: bool = False,
+    build_type: str = "Release",
+    jobs: int | None = None,
+    timeout: float = 600.0,
+) -> dict:
+    """Configure and build one firmware image; copy the results to ``out_dir``.
+
+    ``board`` is ``"mk22"`` or ``"qemu"``. ``build_dir`` keeps CMake's build
+    tree (default: a temporary directory, removed afterwards). ``cmake_args``
+    are extra ``-D`` options for the CMake project (see ``cmake/CMakeLists.txt``).
+
+    Returns the produced paths (all inside ``out_dir``): ``elf``, ``bin``,
+    ``map``, ``size`` (arm-none-eabi-size output), ``su`` (every function's
+    ``-fstack-usage`` line), ``ci`` (the ``-fcallgraph-info`` graphs) and, for
+    the MK22, ``hex``; with an explicit ``build_dir`` also ``build_dir``
+    (holding ``compile_commands.json`` and the per-object ``.su``/``.ci``).
+    For the MK22 the Flash Configuration Field is checked twice, by the CMake
+    build itself and by :func:`check_fcf` here, before anything is copied.
+    Raises :class:`MyogenError` with the tail of CMake's/the compiler's output
+    when configuring or building fails.
+    """
+    if board not in BOARDS:
+        raise MyogenError(f"unknown board {board!r}: choose one of {', '.join(BOARDS)}")
+    missing = missing_tools(BUILD_TOOLS)
+    if missing:
+        raise MyogenError(
+            "cannot build firmware, missing on PATH: " + ", ".join(missing)
+            + " (Debian/Ubuntu: apt-get install cmake gcc-arm-none-eabi libnewlib-arm-none-eabi)"
+        )
+    generated = Path(generated_dir).resolve()
+    for name in ("myogen.h", "myogen.c"):
+        if not (generated / name).is_file():
+            raise MyogenError(f"{generated} has no {name}: not a myogen generated directory")
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    cmake_dir = data_dir("cmake")
+    firmware_dir = data_dir("firmware")
+
+    tmp = None
+    if build_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix=f"myogen-build-{board}-")
+        build = Path(tmp.name)
+    else:
+        build = Path(build_dir).resolve()
+        build.mkdir(parents=True, exist_ok=True)
+    try:
+        configure = [
+            "cmake", "-S", str(cmake_dir), "-B", str(build),
+            f"-DCMAKE_TOOLCHAIN_FILE={cmake_dir / 'arm-none-eabi.cmake'}",
+            f"-DMYOGEN_GENERATED_DIR={generated}",
+            f"-DMYOGEN_FIRMWARE_DIR={firmware_dir}",
+            f"-DMYOGEN_BOARD={board}",
+            f"-DCMAKE_BUILD_TYPE={build_type}",
+            f"-DMYOGEN_GENERATED_WERROR={'ON' if generated_werror else 'OFF'}",
+        ]
+        if not (build / "CMakeCache.txt").exists() and shutil.which("ninja"):
+            configure += ["-G", "Ninja"]
+        configure += list(cmake_args)
+        _run(configure, f"CMake configure ({board})", timeout)
+        _run(
+            ["cmake", "--build", str(build), "-j", str(jobs or os.cpu_count() or 2)],
+            f"firmware build ({board})",
+            timeout,
+        )
+        image = f"myogen-{board}"
+        if board == "mk22":  # CMake has checked it; check again before anything is copied out
+            check_fcf(build / f"{image}.bin")
+            if importlib.util.find_spec("elftools") is not None:
+                check_fcf(build / f"{image}.elf")
+        suffixes = {"elf": ".elf", "bin": ".bin", "map": ".map", "size": ".size.txt"}
+        if board == "mk22":
+            suffixes["hex"] = ".hex"
+        paths: dict = {}
+        for key, suffix in suffixes.items():
+            src = build / f"{image}{suffix}"
+            if not src.is_file():
+                raise MyogenError(f"firmware build ({board}) did not produce {src.name}")
+            dst = out / src.name
+            shutil.copyfile(src, dst)
+            paths[key] = dst
+        su_files = sorted(p for p in (build / "CMakeFiles").rglob("*.su") if "CompilerId" not in str(p))
+        ci_files = sorted(p for p in (build / "CMakeFiles").rglob("*.ci") if "CompilerId" not in str(p))
+        paths["su"] = out / f"{image}.su"
+        paths["su"].write_text("".join(p.read_text() for p in su_files))
+        paths["ci"] = out / f"{image}.ci"
+        paths["ci"].write_text("".join(p.read_text() for p in ci_files))
+        if build_dir is not None:
+            paths["build_dir"] = build
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return paths
+
+
+# ---- Flash Configuration Field ------------------------------------------------
+
+
+def _elf_flash_image(path: Path, length: int) -> tuple[bytes, dict]:
+    """The first ``length`` bytes of flash as an ELF's loadable segments lay them out
+    (by load address), and the addresses of its sections."""
+    try:
+        from elftools.elf.elffile import ELFFile
+    except ImportError as exc:  # pragma: no cover - pyelftools is a test dependency
+        raise MyogenError("checking an ELF needs pyelftools (pip install pyelftools); "
+                          "pass the .bin instead") from exc
+    image = bytearray(b"\xff" * length)
+    filled = bytearray(length)
+    with open(path, "rb") as fh:
+        elf = ELFFile(fh)
+        sections = {s.name: (s["sh_addr"], s["sh_size"]) for s in elf.iter_sections()}
+        for seg in elf.iter_segments():
+            if seg["p_type"] != "PT_LOAD" or seg["p_filesz"] == 0:
+                continue
+            data = seg.data()
+            start = seg["p_paddr"]
+            for i in range(max(0, -start), min(len(data), length - start)):
+                image[start + i] = data[i]
+                filled[start + i] = 1
+    if not all(filled[:FCF_ADDRESS + FCF_LENGTH]):
+        raise MyogenError(f"{path}: the ELF does not load every byte of 0x000-0x40F "
+                          "(vector table and Flash Configuration Field)")
+    return bytes(image), sections
+
+
+def check_fcf(image: Union[str, os.PathLike, bytes, bytearray]) -> None:
+    """Refuse an MK22 image whose Flash Configuration Field could lock the chip.
+
+    ``image`` is a raw ``.bin`` (path or bytes, starting at flash address 0) or
+    an ELF path. Raises :class:`MyogenError` when the image is too short to hold
+    the FCF (0x400-0x40F), when it does not look like an image based at
+    address 0 (reset vector not a Thumb address in flash after the FCF), when
+    an ELF's ``.flash_config`` section is not exactly 0x400-0x40F, or when
+    FSEC (the byte at 0x40C) is not 0xFE.
+    """
+    name = "image"
+    sections = None
+    if isinstance(image, (bytes, bytearray)):
+        data = bytes(image)
+    else:
+        path = Path(image)
+        name = str(path)
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise MyogenError(f"cannot read firmware image {path}: {exc}") from exc
+        if data[:4] == b"\x7fELF":
+            data, sections = _elf_flash_image(path, MK22_CODE_START)
+    end = FCF_ADDRESS + FCF_LENGTH
+    if len(data) < end:
+        raise MyogenError(
+            f"{name}: {len(data)} bytes, too short to hold the Flash Configuration Field "
+            f"(0x{FCF_ADDRESS:03X}-0x{end - 1:03X}); not an MK22 image"
+        )
+    if sections is not None:
+        addr, size = sections.get(".flash_config", (None, None))
+        if addr != FCF_ADDRESS or size != FCF_LENGTH:
+            raise MyogenError(f"{name}: section .flash_config is at {addr!r} size {size!r}, "
+                              f"not at 0x{FCF_ADDRESS:X} size {FCF_LENGTH}")
+    reset = int.from_bytes(data[4:8], "little")
+    if not (reset & 1) or not (MK22_CODE_START <= (reset & ~1) < MK22_FLASH[1]):
+        raise MyogenError(
+            f"{name}: reset vector 0x{reset:08X} is not a Thumb address in flash after the "
+            "Flash Configuration Field; the image does not start at address 0, so its "
+            "byte 0x40C is not FSEC"
+        )
+    fsec = data[FSEC_ADDRESS]
+    if fsec != FSEC_UNSECURED:
+        raise MyogenError(
+            f"{name}: FSEC (byte 0x{FSEC_ADDRESS:03X}) is 0x{fsec:02X}, must be 0x{FSEC_UNSECURED:02X}; "
+            "flashing this image could secure the MK22 or lock it permanently"
+        )
+
+
+# ---- sizes and stack ------------------------------------------------------------
+
+
+def size_report(elf: Union[str, os.PathLike]) -> dict:
+    """Berkeley sizes of an image, from ``arm-none-eabi-size``.
+
+    ``text`` (code, constants, vectors, FCF), ``data`` (initialised RAM, whose
+    initial values also occupy flash), ``bss``; ``flash = text + data``,
+    ``ram = data + bss`` (static RAM; the stack comes on top, see
+    :func:`stack_usage`).
+    """
+    size = shutil.which("arm-none-eabi-size")
+    if size is None:
+        raise MyogenError("arm-none-eabi-size not found on PATH")
+    out = _run([size, "-B", "-d", str(elf)], "arm-none-eabi-size", 60)
+    rows = [r.split() for r in out.strip().splitlines()]
+    if len(rows) < 2 or rows[0][:3] != ["text", "data", "bss"]:
+        raise MyogenError(f"unexpected arm-none-eabi-size output:\n{out}")
+    text, data, bss = (int(v) for v in rows[1][:3])
+    return {"text": text, "data": data, "bss": bss, "flash": text + data, "ram": data + bss}
+
+
+_SU_LINE = re.compile(r"^(?P<loc>.*):(?P<line>\d+):(?P<col>\d+):(?P<func>[^\t]+)\t(?P<bytes>\d+)\t(?P<kind>.*)$")
+_CI_NODE = re.compile(r'node: \{ title: "(?P<name>[^"]+)" label: "(?P<label>[^"]*)"')
+_CI_EDGE = re.compile(r'edge: \{ sourcename: "(?P<src>[^"]+)" targetname: "(?P<dst>[^"]+)"')
+_CI_BYTES = re.compile(r"\\n(\d+) bytes \(([^)]*)\)")
+
+
+def _read_text(paths) -> str:
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    chunks = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            for f in sorted(p.rglob("*")):
+                if f.suffix in (".su", ".ci") and "CompilerId" not in str(f):
+                    chunks.append(f.read_text())
+        else:
+            chunks.append(p.read_text())
+    return "\n".join(chunks)
+
+
+def stack_usage(paths, root: str = "myogen_step") -> dict:
+    """Summarise ``-fstack-usage`` (``.su``) and ``-fcallgraph-info`` (``.ci``) output.
+
+    ``paths``: a file, a list of files, or a build directory. The ``.ci``
+    graphs are read from the ``.ci`` file beside a ``.su`` file (as
+    :func:`build_firmware` writes them) when present.
+
+    Returns ``functions`` ({name: bytes of its own frame}), ``dynamic``
+    (functions whose frame is not static), ``max_function``/``max_bytes``
+    (largest single frame), ``<root>`` (its own frame, ``None`` if absent) and
+    ``<root>_worst_case``: the deepest call chain below ``root`` by the call
+    graph (own frames summed), with ``<root>_unknown_callees`` listing callees
+    without stack information (libgcc helpers such as ``__aeabi_ldivmod``,
+    which are not compiled here; measure them, e.g. with
+    ``benchmarks/bench_firmware.py``).
+    """
+    if isinstance(paths, (str, os.PathLike)) and Path(paths).suffix == ".su":
+        ci = Path(paths).with_suffix(".ci")
+        paths = [paths, ci] if ci.is_file() else [paths]
+    text = _read_text(paths)
+    functions: dict[str, int] = {}
+    dynamic: list[str] = []
+    for line in text.splitlines():
+        m = _SU_LINE.match(line.strip())
+        if not m:
+            continue
+        func, nbytes, kind = m["func"], int(m["bytes"]), m["kind"]
+        functions[func] = max(nbytes, functions.get(func, 0))
+        if kind != "static" and func not in dynamic:
+            dynamic.append(func)
+    calls: dict[str, set] = {}
+
+    def bare(title: str) -> str:  # weak/static functions are titled "file.c:name"
+        return title.rsplit(":", 1)[-1]
+
+    for line in text.splitlines():
+        e = _CI_EDGE.search(line)
+        if e:
+            calls.setdefault(bare(e["src"]), set()).add(bare(e["dst"]))
+            continue
+        n = _CI_NODE.search(line)
+        if n:
+            b = _CI_BYTES.search(n["label"])
+            if b and bare(n["name"]) not in functions:
+                functions[bare(n["name"])] = int(b.group(1))
+
+    unknown: set = set()
+
+    def depth(fn: str, seen: tuple) -> int:
+        if fn in seen:  # recursion: cannot be bounded statically
+            unknown.add(fn + " (recursive)")
+            return 0
+        own = functions.get(fn)
+        if own is None:
+            unknown.add(fn)
+            own = 0
+        below = [depth(c, seen + (fn,)) for c in calls.get(fn, ())]
+        return own + max(below, default=0)
+
+    summary: dict = {"functions": functions, "dynamic": dynamic}
+    if functions:
+        worst = max(functions, key=functions.get)
+        summary["max_function"], summary["max_bytes"] = worst, functions[worst]
+    else:
+        summary["max_function"], summary["max_bytes"] = None, 0
+    summary[root] = functions.get(root)
+    if root in functions:
+        summary[f"{root}_worst_case"] = depth(root, ())
+        summary[f"{root}_unknown_callees"] = sorted(unknown)
+    else:
+        summary[f"{root}_worst_case"] = None
+        summary[f"{root}_unknown_callees"] = []
+    return summary
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    """``python -m myogen.firmware GENERATED OUT [mk22|qemu]``: build and report."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if len(args) not in (2, 3):
+        print("usage: python -m myogen.firmware GENERATED_DIR OUT_DIR [mk22|qemu]", file=sys.stderr)
+        return 2
+    board = args[2] if len(args) == 3 else "mk22"
+    try:
+        paths = build_firmware(args[0], args[1], board)
+    except MyogenError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    sizes = size_report(paths["elf"])
+    stack = stack_usage(paths["su"])
+    for key, path in paths.items():
+        print(f"{key:5s} {path}")
+    print("flash {flash} B (text {text} + data {data}), RAM {ram} B (data {data} + bss {bss})".format(**sizes))
+    print(f"stack: myogen_step frame {stack['myogen_step']} B, "
+          f"worst case below it {stack['myogen_step_worst_case']} B"
+          + (f" + {', '.join(stack['myogen_step_unknown_callees'])}"
+             if stack["myogen_step_unknown_callees"] else ""))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(_main())
