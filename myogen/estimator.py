@@ -11,6 +11,7 @@ estimators can be dropped into scikit-learn pipelines and grid searches
 from __future__ import annotations
 
 import inspect
+import sys
 from typing import Any
 
 import numpy as np
@@ -83,6 +84,22 @@ class BaseEstimator:
             if not same:
                 parts.append(f"{name}={value!r}")
         return f"{type(self).__name__}({', '.join(parts)})"
+
+    def __sklearn_tags__(self):
+        """Estimator tags, which scikit-learn >= 1.6 asks every estimator for.
+
+        Only scikit-learn calls this, so it is loaded already; nothing is imported
+        here (``sys.modules`` lookup), and without scikit-learn there are no tags.
+        """
+        utils = sys.modules.get("sklearn.utils")
+        if utils is None or not hasattr(utils, "Tags"):
+            raise AttributeError("__sklearn_tags__ (scikit-learn >= 1.6 is not loaded)")
+        classifier = getattr(self, "_estimator_type", None) == "classifier"
+        return utils.Tags(
+            estimator_type="classifier" if classifier else None,
+            target_tags=utils.TargetTags(required=True),
+            classifier_tags=utils.ClassifierTags() if classifier else None,
+        )
 
     def _check_fitted(self, attribute: str) -> None:
         if not hasattr(self, attribute):

@@ -22,7 +22,8 @@ Rules that make results exact and reproducible:
   distance exactly 0, and memory stays bounded: the query set is processed
   in blocks of about :data:`CHUNK_ELEMENTS` distances.
   Euclidean and Mahalanobis neighbours are *ranked* by the squared distance
-  (as the firmware does); weights use ``d = sqrt(d^2)``.
+  (as the firmware does), and their weights are computed from it
+  (``1/d^2 = 1/d2``, ``1/d = 1/sqrt(d2)``, ...).
 * **Mahalanobis** distance uses the pseudo-inverse of the training data's
   covariance (``np.cov``, ddof 1): eigenvalues at or below
   ``1e-12 * max eigenvalue`` count as zero. It is computed as a Euclidean
@@ -53,7 +54,7 @@ WEIGHTINGS = {"uniform": 0.0, "inv_sqrt": 0.5, "inverse": 1.0, "inv_square": 2.0
 #: about this many distances (float64) are held per block of queries (cache-sized)
 CHUNK_ELEMENTS = 1 << 16
 #: the k > 1 path also holds sorted neighbours and running vote sums per block
-SWEEP_CHUNK_ELEMENTS = 1 << 21
+SWEEP_CHUNK_ELEMENTS = 1 << 19
 #: relative eigenvalue cut-off of the covariance pseudo-inverse
 MAHALANOBIS_RCOND = 1e-12
 
@@ -198,17 +199,53 @@ def nearest_index(X: np.ndarray, P: np.ndarray) -> np.ndarray:
 def _stable_head(rank: np.ndarray, kmax: int) -> np.ndarray:
     """The first ``kmax`` columns of ``np.argsort(rank, axis=1, kind="stable")``.
 
-    A (faster) unstable sort gives the same head wherever the ``kmax + 1``
-    smallest distances of a row are all different; rows with an equal pair
-    there are sorted again, stably.
+    That is the ``kmax`` smallest by (distance, training index), computed faster:
+    for small ``kmax`` a partition picks ``kmax + 1`` candidates, which are then
+    sorted by (distance, index); for large ``kmax`` an unstable full sort. Rows
+    where a tie could make the shortcut differ (an equal pair at the partition
+    boundary, or anywhere in the head of the unstable sort) are sorted again,
+    stably, so the result is always the stable sort's.
     """
-    order = np.argsort(rank, axis=1)
-    head = min(kmax + 1, rank.shape[1])
-    s = np.take_along_axis(rank, order[:, :head], axis=1)
-    tied = np.flatnonzero((s[:, 1:] == s[:, :-1]).any(axis=1))
-    if tied.size:
-        order[tied] = np.argsort(rank[tied], axis=1, kind="stable")
+    n = rank.shape[1]
+    head = min(kmax + 1, n)
+    if 2 * head <= n:
+        cand = np.argpartition(rank, kmax, axis=1)[:, :head]
+        cand.sort(axis=1)  # by index, so the stable sort below orders ties by index
+        vals = np.take_along_axis(rank, cand, axis=1)
+        o = np.argsort(vals, axis=1, kind="stable")
+        order = np.take_along_axis(cand, o, axis=1)
+        s = np.take_along_axis(vals, o, axis=1)
+        redo = np.flatnonzero(s[:, kmax - 1] == s[:, kmax])
+    else:
+        order = np.argsort(rank, axis=1)
+        s = np.take_along_axis(rank, order[:, :head], axis=1)
+        redo = np.flatnonzero((s[:, 1:] == s[:, :-1]).any(axis=1))
+    if redo.size:
+        order[redo, :head] = np.argsort(rank[redo], axis=1, kind="stable")[:, :head]
     return order[:, :kmax]
+
+
+def _weights(r: np.ndarray, metric: str, p: float) -> np.ndarray:
+    """``d ** -p`` from ranking values ``r`` (``d^2`` for euclidean/mahalanobis).
+
+    From ``d^2`` directly where that is more accurate: 1/d^2 = 1/r,
+    1/d = 1/sqrt(r), 1/d^3 = 1/(r sqrt(r)), 1/sqrt(d) = 1/sqrt(sqrt(r)).
+    """
+    if metric in _SQUARED:
+        if p == 0.5:
+            return 1.0 / np.sqrt(np.sqrt(r))
+        if p == 1.0:
+            return 1.0 / np.sqrt(r)
+        if p == 2.0:
+            return 1.0 / r
+        return 1.0 / (r * np.sqrt(r))
+    if p == 0.5:
+        return 1.0 / np.sqrt(r)
+    if p == 1.0:
+        return 1.0 / r
+    if p == 2.0:
+        return 1.0 / (r * r)
+    return 1.0 / (r * r * r)
 
 
 def _vote_block(rank: np.ndarray, y_enc: np.ndarray, ks: np.ndarray, metric: str,
@@ -223,17 +260,10 @@ def _vote_block(rank: np.ndarray, y_enc: np.ndarray, ks: np.ndarray, metric: str
     if p == 0.0:
         w = np.ones((q, kmax))
     else:
-        d = _to_distance(np.take_along_axis(rank, order, axis=1), metric)
-        zero = d == 0.0
-        with np.errstate(divide="ignore", over="ignore"):
-            if p == 0.5:
-                w = 1.0 / np.sqrt(d)
-            elif p == 1.0:
-                w = 1.0 / d
-            elif p == 2.0:
-                w = 1.0 / (d * d)
-            else:
-                w = 1.0 / (d * d * d)
+        r = np.take_along_axis(rank, order, axis=1)
+        zero = r == 0.0
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            w = _weights(r, metric, p)
         # A query with exact matches (sorted: they come first) is decided by them
         # alone, one vote each; elsewhere the weights are finite.
         exact = zero[:, 0]

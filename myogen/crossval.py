@@ -1,0 +1,71 @@
+"""Block-wise cross-validation: leave one repetition out.
+
+Samples within one repetition of a gesture are strongly correlated (the
+envelope changes slowly), so they are never split between training and
+test: each fold tests on every sample of one repetition value and trains on
+all the others (DESIGN.md section 1, "Evaluation").
+
+Everything fitted on data - the prototype reduction (DSM, LVQ3), the
+normalisation statistics, the Mahalanobis covariance, the rest threshold -
+must be fitted on the training indices of a fold only, never on its test
+block. :func:`cross_val_predict` does exactly that for one estimator: a fresh
+:func:`~myogen.estimator.clone` is fitted per fold on the training rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import DataError
+from .estimator import clone
+
+
+def _reps(repetitions) -> np.ndarray:
+    r = np.asarray(repetitions)
+    if r.ndim != 1:
+        raise DataError(f"repetitions must be 1-D, got shape {r.shape}")
+    return r
+
+
+def fold_ids(repetitions) -> np.ndarray:
+    """Fold index of every sample: the rank of its repetition among the sorted values."""
+    r = _reps(repetitions)
+    _, inverse = np.unique(r, return_inverse=True)
+    return inverse.astype(np.int64).reshape(-1)
+
+
+def leave_one_repetition_out(repetitions) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(train_idx, test_idx), ...]``, one fold per distinct repetition, in sorted order."""
+    r = _reps(repetitions)
+    values = np.unique(r)
+    if values.size < 2:
+        raise DataError(
+            f"leave-one-repetition-out needs at least 2 distinct repetitions (found {values.size})"
+        )
+    ids = fold_ids(r)
+    return [(np.flatnonzero(ids != f), np.flatnonzero(ids == f)) for f in range(values.size)]
+
+
+def cross_val_predict(estimator, X, y, repetitions) -> np.ndarray:
+    """Out-of-fold predictions: each repetition predicted by a clone fitted on the others."""
+    X = np.asarray(X)
+    y = np.asarray(y)
+    if X.shape[0] != y.shape[0] or y.shape[0] != np.asarray(repetitions).shape[0]:
+        raise DataError("X, y and repetitions must have the same number of samples")
+    out = np.empty(y.shape[0], dtype=y.dtype)
+    for train, test in leave_one_repetition_out(repetitions):
+        model = clone(estimator).fit(X[train], y[train])
+        out[test] = model.predict(X[test])
+    return out
+
+
+def cross_val_accuracy(estimator, X, y, repetitions) -> tuple[float, np.ndarray]:
+    """Mean over folds of the per-fold accuracy, and the per-fold accuracies."""
+    X = np.asarray(X)
+    y = np.asarray(y)
+    scores = []
+    for train, test in leave_one_repetition_out(repetitions):
+        model = clone(estimator).fit(X[train], y[train])
+        scores.append(float(np.mean(model.predict(X[test]) == y[test])))
+    scores_arr = np.asarray(scores)
+    return float(scores_arr.mean()), scores_arr
