@@ -90,6 +90,19 @@ class FixedModel:
     def max_difference(self) -> int:
         return self.vmax - self.vmin
 
+    @property
+    def narrow_feedforward(self) -> bool:
+        """Whether b0 r0 + b1 r1 + b2 r2 fits int32 for rectified samples r <= 128."""
+        return 128 * sum(abs(c) for c in self.coefficients[:3]) <= INT32_MAX
+
+    @property
+    def features_need_saturation(self) -> bool:
+        """False when every envelope the filter can produce already maps inside [vmin, vmax]."""
+        if self.normalization != "none":
+            return True
+        return not (self.envelope_min >> self.feature_shift >= self.vmin
+                    and self.envelope_max >> self.feature_shift <= self.vmax)
+
     def prototype_array(self) -> np.ndarray:
         return np.asarray(self.prototypes, dtype=np.int64).reshape(self.n_prototypes, self.channels)
 
