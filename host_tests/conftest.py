@@ -15,6 +15,12 @@ def _shared_datasets_location() -> Path:
     return Path(env) if env else REPO_ROOT.parent / "shared" / "datasets"
 
 
+def shared_datasets_or_none() -> Path | None:
+    """The shared datasets folder, or None when absent (for parametrising at collection)."""
+    location = _shared_datasets_location()
+    return location if location.is_dir() else None
+
+
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     """The repository checkout the tests run from."""

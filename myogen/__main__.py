@@ -1,0 +1,5 @@
+"""``python -m myogen``: the command line."""
+
+from .cli import main
+
+main()
