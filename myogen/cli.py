@@ -117,8 +117,10 @@ def model_options(fn):
         click.option("--learning-rate", type=float, default=0.01, show_default=True, help="DSM/LVQ3 learning rate."),
         click.option("--init", type=click.Choice(["mean", "median", "random"]), default="mean", show_default=True,
                      help="Prototype initialisation: class means, class medians or stratified random samples."),
-        click.option("--metric", type=click.Choice(["euclidean", "manhattan", "chebyshev"]), default="euclidean",
-                     show_default=True, help="Distance of the nearest-neighbour search (generated into the C)."),
+        click.option("--metric", type=click.Choice(["euclidean", "manhattan", "chebyshev", "mahalanobis"]),
+                     default="euclidean", show_default=True,
+                     help="Distance of the nearest-neighbour search (generated into the C; mahalanobis is for "
+                          "`myogen evaluate` only)."),
         click.option("--normalize", type=click.Choice(["none", "l1", "l2", "max"]), default="none",
                      show_default=True, help="Feature normalisation before classification."),
         click.option("--gain", type=float, default=2.5, show_default=True,
@@ -339,8 +341,15 @@ def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> str:
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @data_options
 @model_options
+@click.option("--k", "k", type=int, default=1, show_default=True, help="k of the knn method (the others use 1-NN).")
+@click.option("--weighting", type=click.Choice(["uniform", "inv_sqrt", "inverse", "inv_square", "inv_cube"]),
+              default="uniform", show_default=True, help="Neighbour weighting of the knn method: 1, 1/sqrt(d), "
+              "1/d, 1/d^2 or 1/d^3.")
+@click.option("--k-sweep", is_flag=True,
+              help="Also sweep kNN accuracy over every k (one sort per query) for every weighting; "
+                   "summary printed, curves in --json.")
 @user_errors
-def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, **kw):
+def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weighting, k_sweep, **kw):
     """Leave-one-repetition-out cross-validation of several methods on SOURCES.
 
     Reduction and the rest gate are fitted on the training folds only. The
@@ -352,6 +361,8 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, **kw):
 
     progress = Progress(quiet)
     config = _config(**kw)
+    config.k, config.weighting = k, weighting
+    config.check()
     method_list = tuple(m.strip() for m in methods.split(",") if m.strip())
     if json_path is not None and json_path.exists() and not force:
         raise ParameterError(f"--json {json_path} already exists (use --force to replace it)")
@@ -363,6 +374,16 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, **kw):
     result["provenance"] = _provenance(rec, paths)
     result["myogen_version"] = __version__
     click.echo(_table(result))
+    if k_sweep:
+        from .pipeline import k_sweep as run_sweep
+
+        sweep = run_sweep(feats, config, progress=progress)
+        result["k_sweep"] = sweep
+        click.echo(f"\nk sweep (no rest gate), k = 1..{sweep['k'][-1]}:")
+        click.echo(f"{'metric/weighting':<24}{'k=1':>8}{'best':>8}{'best k':>8}{'k/n':>9}")
+        for name, c in sweep["curves"].items():
+            click.echo(f"{name:<24}{_pct(c['accuracy_k1']):>8}{_pct(c['best_accuracy']):>8}{c['best_k']:>8}"
+                       f"{sweep['relative_k'][c['best_k'] - 1]:>9.4f}")
     if json_path is not None:
         _write_file_atomic(json_path, json.dumps(result, indent=1, sort_keys=True) + "\n", True, "--json")
         progress(f"wrote {json_path}")

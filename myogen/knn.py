@@ -329,6 +329,20 @@ class _Fitted:
         return out
 
 
+    def correct_ks(self, X: np.ndarray, y: np.ndarray, ks: np.ndarray, weighting: str) -> np.ndarray:
+        """Number of correct predictions per k, without storing every prediction."""
+        Q = self.queries(X)
+        kmax = int(ks.max())
+        per_row = max(self.n_train, 4 * kmax)
+        rows = max(1, SWEEP_CHUNK_ELEMENTS // per_row)
+        correct = np.zeros(len(ks), dtype=np.int64)
+        for start, blk in _blocks(Q, self.TT, self.metric, rows=rows):
+            pred = _vote_block(blk, self.y_enc, ks, self.metric, weighting, self.n_classes,
+                               self.absent)
+            correct += (pred == y[start:start + blk.shape[0], None]).sum(axis=0)
+        return correct
+
+
 class KNNClassifier(ClassifierMixin, BaseEstimator):
     """k-nearest-neighbour classifier with the paper's metrics and distance weightings.
 
@@ -400,3 +414,27 @@ def knn_sweep(X_train, y_train, X_test, ks: Sequence[int], metric: str = "euclid
         raise ParameterError("--k: the sweep needs at least one k")
     fitted = _Fitted(X_train, y, metric, int(n_classes))
     return fitted.predict_ks(X_test, ks_arr, weighting)
+
+
+def knn_sweep_accuracy(X_train, y_train, X_test, y_test, ks: Sequence[int], metric: str = "euclidean",
+                       weighting: str = "uniform", n_classes: int | None = None) -> np.ndarray:
+    """Accuracy for every k in ``ks`` in one pass (the sweep, scored as it goes).
+
+    The same votes as :func:`knn_sweep`, but memory stays bounded however
+    many k are asked for: per block of queries the predictions are compared
+    with ``y_test`` and only the counts are kept.
+    """
+    check_metric(metric)
+    check_weighting(weighting)
+    X_train = check_X(X_train, "X_train")
+    X_test = check_X(X_test, "X_test", n_features=X_train.shape[1])
+    y = check_labels(y_train, X_train.shape[0], "y_train")
+    y_test = np.asarray(y_test, dtype=np.int64)
+    if y_test.shape != (X_test.shape[0],):
+        raise DataError(f"{X_test.shape[0]} test samples but {y_test.size} test labels")
+    n_classes = int(max(y.max(), y_test.max())) + 1 if n_classes is None else n_classes
+    ks_arr = np.array([_check_k(k, X_train.shape[0]) for k in ks], dtype=np.int64)
+    if ks_arr.size == 0:
+        raise ParameterError("--k: the sweep needs at least one k")
+    fitted = _Fitted(X_train, y, metric, int(n_classes))
+    return fitted.correct_ks(X_test, y_test, ks_arr, weighting) / max(1, X_test.shape[0])

@@ -17,7 +17,7 @@ from .baselines import RFFRidgeClassifier, RidgeClassifier
 from .crossval import leave_one_repetition_out
 from .envelope import RAW_PER_Q31, LowpassDesign, envelope_fixed, envelope_float
 from .errors import ParameterError
-from .knn import KNNClassifier
+from .knn import KNNClassifier, knn_sweep_accuracy, mahalanobis_map
 from .metrics import active_error, balanced_accuracy, confusion_matrix, instability
 from .model import METRICS, Model
 from .normalization import check_normalization, normalize
@@ -26,6 +26,9 @@ from .recording import Recording, check_repetitions, settle_mask
 from .reduction import DSM, LVQ3
 
 METHODS = ("knn", "dsm-knn", "lvq3-knn", "rr", "rr-rff")
+#: Metrics for offline evaluation only; the firmware implements METRICS.
+OFFLINE_METRICS = ("mahalanobis",)
+WEIGHTINGS = ("uniform", "inv_sqrt", "inverse", "inv_square", "inv_cube")
 REDUCTIONS = ("dsm", "lvq3", "none")
 REDUCTION_OF_METHOD = {"knn": "none", "dsm-knn": "dsm", "lvq3-knn": "lvq3"}
 
@@ -60,8 +63,10 @@ class TrainingConfig:
     def check(self) -> None:
         check_normalization(self.normalize)
         check_gate_parameters(self.gain, self.offset_divisor)
-        if self.metric not in METRICS:
-            raise ParameterError(f"--metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
+        if self.metric not in METRICS + OFFLINE_METRICS:
+            raise ParameterError(
+                f"--metric must be one of {', '.join(METRICS + OFFLINE_METRICS)}, got {self.metric!r}"
+            )
         if self.reduction not in REDUCTIONS:
             raise ParameterError(f"--reduction must be one of {', '.join(REDUCTIONS)}, got {self.reduction!r}")
         if self.envelope not in ("fixed", "float"):
@@ -156,6 +161,11 @@ def fit_prototypes(x: np.ndarray, y: np.ndarray, kind: str, config: TrainingConf
 def fit_model(feats: Features, config: TrainingConfig, provenance: dict | None = None) -> Model:
     """Fit the deployable model (1-NN over prototypes + rest gate)."""
     config.check()
+    if config.metric not in METRICS:
+        raise ParameterError(
+            f"--metric {config.metric} is for offline evaluation (myogen evaluate) only; "
+            f"the firmware implements {', '.join(METRICS)}"
+        )
     x = normalize(feats.envelope, config.normalize)
     gate = RestGate.fit(
         magnitude(feats.envelope),
@@ -264,9 +274,15 @@ def evaluate(
                 kind = REDUCTION_OF_METHOD[method]
                 protos, labels = fit_prototypes(x_all[tr], feats.labels[tr], kind, config)
                 k = config.k if kind == "none" else 1
-                clf = KNNClassifier(k=k, metric=config.metric, weighting=config.weighting).fit(protos, labels)
-                raw = clf.predict(x_all[te])
-                if k == 1 and with_fixed:
+                if config.metric == "mahalanobis":
+                    # the covariance of the training fold, not of the few prototypes
+                    _, whiten = mahalanobis_map(x_all[tr])
+                    clf = KNNClassifier(k=k, metric="euclidean", weighting=config.weighting)
+                    raw = clf.fit(protos @ whiten, labels).predict(x_all[te] @ whiten)
+                else:
+                    clf = KNNClassifier(k=k, metric=config.metric, weighting=config.weighting)
+                    raw = clf.fit(protos, labels).predict(x_all[te])
+                if k == 1 and with_fixed and config.metric in METRICS:
                     fixed = _fixed_point_predict(feats, config, protos, labels, gate, te)
             else:
                 raw = _classifier_predict(method, x_all[tr], feats.labels[tr], x_all[te], config, rest)
@@ -302,3 +318,44 @@ def evaluate(
         "frames": int(len(feats.labels)),
         "parameters": config.to_dict(),
     }
+
+
+def k_sweep(
+    feats: Features,
+    config: TrainingConfig,
+    metrics: tuple[str, ...] | None = None,
+    weightings: tuple[str, ...] = WEIGHTINGS,
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Accuracy of kNN (no gate) against every k, per metric and weighting.
+
+    The paper's sweep: leave one repetition out; within a fold each query's
+    distances are sorted once and every k's vote is read from running class
+    weights (:func:`myogen.knn.knn_sweep_accuracy`). k runs from 1 to the
+    smallest training fold; ``relative_k`` is k over the mean training-fold size.
+    """
+    config.check()
+    metrics = metrics or (config.metric,)
+    folds = leave_one_repetition_out(feats.repetitions)
+    x_all = normalize(feats.envelope, config.normalize)
+    n_max = min(len(tr) for tr, _ in folds)
+    ks = np.arange(1, n_max + 1)
+    mean_train = float(np.mean([len(tr) for tr, _ in folds]))
+    out = {"k": ks.tolist(), "relative_k": (ks / mean_train).tolist(), "curves": {}}
+    for metric in metrics:
+        for weighting in weightings:
+            acc = np.zeros(len(ks))
+            for i, (tr, te) in enumerate(folds):
+                if progress:
+                    progress(f"k sweep {metric}/{weighting} fold {i + 1}/{len(folds)}")
+                acc += knn_sweep_accuracy(x_all[tr], feats.labels[tr], x_all[te], feats.labels[te], ks,
+                                          metric=metric, weighting=weighting, n_classes=len(feats.gestures))
+            acc /= len(folds)
+            best = int(np.argmax(acc))
+            out["curves"][f"{metric}/{weighting}"] = {
+                "accuracy": [round(float(a), 6) for a in acc],
+                "best_k": int(ks[best]),
+                "best_accuracy": float(acc[best]),
+                "accuracy_k1": float(acc[0]),
+            }
+    return out
