@@ -33,7 +33,7 @@ def test_wheel_ships_the_data(wheel):
         "myogen/_data/templates/myogen.c.j2",
         "myogen/_data/templates/myogen_model.h.j2",
         "myogen/_data/firmware/boards/mk22/mk22.ld",
-        "myogen/_data/firmware/host/record.h",
+        "myogen/_data/firmware/core/record.h",
         "myogen/_data/cmake/CMakeLists.txt",
         "myogen/_kernels/dsm.c",
         "myogen/data/demo.npz",

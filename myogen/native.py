@@ -43,9 +43,9 @@ def _digest(generated: Path, extra: list[str]) -> str:
     for name in C_FILES:
         h.update(name.encode())
         h.update((generated / name).read_bytes())
-    host = data_dir("firmware") / "host"
-    for name in ("record.h", "runner.c"):
-        h.update((host / name).read_bytes())
+    firmware = data_dir("firmware")
+    for name in ("core/record.h", "host/runner.c"):
+        h.update((firmware / name).read_bytes())
     h.update(" ".join(extra).encode())
     h.update(sys.version.encode())
     return h.hexdigest()[:20]
@@ -122,7 +122,7 @@ def load_native(generated_dir: str | Path, extra_cflags: tuple[str, ...] = ("-O2
             src.mkdir()
             for n in C_FILES:
                 shutil.copy(generated / n, src / n)
-            shutil.copy(data_dir("firmware") / "host" / "record.h", src / "record.h")
+            shutil.copy(data_dir("firmware") / "core" / "record.h", src / "record.h")
             ffi = cffi.FFI()
             ffi.cdef(_CDEF)
             ffi.set_source(
@@ -156,9 +156,10 @@ def build_host_runner(generated_dir: str | Path, out_path: str | Path, sanitize:
     """Build the stand-alone ``myogen-host INPUT OUTPUT`` program."""
     generated = Path(generated_dir).resolve()
     _check_generated(generated)
-    host = data_dir("firmware") / "host"
+    firmware = data_dir("firmware")
     flags = WARNINGS + ["-O1" if sanitize else "-O2", "-g"] + (SANITIZERS if sanitize else [])
-    cmd = [cc, *flags, "-I", str(generated), "-I", str(host), str(host / "runner.c"), str(generated / "myogen.c"), "-o", str(out_path)]
+    cmd = [cc, *flags, "-I", str(generated), "-I", str(firmware / "core"), str(firmware / "host" / "runner.c"),
+           str(generated / "myogen.c"), "-o", str(out_path)]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         raise MyogenError(f"host runner build failed:\n{proc.stderr[-2000:]}")

@@ -176,6 +176,10 @@ def fit_model(feats: Features, config: TrainingConfig, provenance: dict | None =
         config.offset_divisor,
     )
     protos, labels = fit_prototypes(x, feats.labels, config.reduction, config)
+    return _model(feats, config, protos, labels, gate, parameters=config.to_dict(), provenance=provenance or {})
+
+
+def _model(feats: Features, config: TrainingConfig, protos, labels, gate: RestGate, **extra) -> Model:
     return Model(
         gestures=feats.gestures,
         channels=feats.envelope.shape[1],
@@ -185,27 +189,19 @@ def fit_model(feats: Features, config: TrainingConfig, provenance: dict | None =
         prototypes=np.asarray(protos, dtype=np.float64),
         prototype_labels=np.asarray(labels, dtype=np.int64),
         gate=gate,
-        parameters=config.to_dict(),
-        provenance=provenance or {},
+        **extra,
     )
 
 
 # -- evaluation ------------------------------------------------------------
-def _classifier_predict(method: str, x_tr, y_tr, x_te, config: TrainingConfig, rest_index) -> np.ndarray:
-    if method in REDUCTION_OF_METHOD:
-        kind = REDUCTION_OF_METHOD[method]
-        protos, labels = fit_prototypes(x_tr, y_tr, kind, config)
-        k = config.k if kind == "none" else 1
-        clf = KNNClassifier(k=k, metric=config.metric, weighting=config.weighting).fit(protos, labels)
-        return clf.predict(x_te)
+def _baseline_predict(method: str, x_tr, y_tr, x_te, config: TrainingConfig, rest_index) -> np.ndarray:
+    """The paper's regression baselines (their own rest threshold, then the gate on top)."""
     if method == "rr":
         clf = RidgeClassifier(alpha=config.rr_alpha, rest_class=rest_index)
-    elif method == "rr-rff":
+    else:
         clf = RFFRidgeClassifier(
             n_components=config.rff_components, alpha=config.rff_alpha, rest_class=rest_index, seed=config.seed
         )
-    else:
-        raise ParameterError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     return clf.fit(x_tr, y_tr).predict(x_te)
 
 
@@ -214,16 +210,7 @@ def _fixed_point_predict(feats: Features, config: TrainingConfig, protos, labels
     from .quantize import quantize
     from .reference import ReferencePredictor
 
-    model = Model(
-        gestures=feats.gestures,
-        channels=feats.envelope.shape[1],
-        design=feats.design,
-        normalization=config.normalize,
-        metric=config.metric,
-        prototypes=np.asarray(protos, dtype=np.float64),
-        prototype_labels=np.asarray(labels, dtype=np.int64),
-        gate=gate,
-    )
+    model = _model(feats, config, protos, labels, gate)
     env_q31 = np.rint(feats.envelope[te] * RAW_PER_Q31).astype(np.int64)
     return ReferencePredictor(quantize(model)).decide(env_q31)["gesture"].astype(np.int64)
 
@@ -285,7 +272,7 @@ def evaluate(
                 if k == 1 and with_fixed and config.metric in METRICS:
                     fixed = _fixed_point_predict(feats, config, protos, labels, gate, te)
             else:
-                raw = _classifier_predict(method, x_all[tr], feats.labels[tr], x_all[te], config, rest)
+                raw = _baseline_predict(method, x_all[tr], feats.labels[tr], x_all[te], config, rest)
             gated = raw.copy()
             if gate.enabled:
                 gated[gate.is_rest(mag_all[te])] = rest

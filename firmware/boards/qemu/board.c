@@ -25,6 +25,7 @@
 #include <stdint.h>
 
 #include "board.h"
+#include "record.h"
 
 #define SYS_OPEN          0x01
 #define SYS_CLOSE         0x02
@@ -37,7 +38,7 @@
 #define SH_MODE_RB 1 /* fopen modes as semihosting numbers them */
 #define SH_MODE_WB 5
 
-#define QEMU_RECORD_BYTES 10u
+#define QEMU_RECORD_BYTES ((uint32_t)MYOGEN_RECORD_SIZE)
 #define QEMU_BLOCK_FRAMES 256u /* frames per SYS_READ / records per SYS_WRITE */
 #define QEMU_CMDLINE_MAX  1024u
 #define QEMU_MAX_ARGS     4u
@@ -246,23 +247,10 @@ static int flush_output(void)
 
 int board_write_result(const myogen_result_t *r)
 {
-    uint8_t *rec;
-    uint32_t magnitude = (uint32_t)r->magnitude;
-
     if (out_len + QEMU_RECORD_BYTES > (uint32_t)sizeof out_buf && flush_output() < 0) {
         return -1;
     }
-    rec = out_buf + out_len;
-    rec[0] = r->gesture;
-    rec[1] = 0u;
-    rec[2] = (uint8_t)(r->scale_q15 & 0xFFu);
-    rec[3] = (uint8_t)(r->scale_q15 >> 8);
-    rec[4] = (uint8_t)(r->prototype & 0xFFu);
-    rec[5] = (uint8_t)(r->prototype >> 8);
-    rec[6] = (uint8_t)(magnitude & 0xFFu);
-    rec[7] = (uint8_t)((magnitude >> 8) & 0xFFu);
-    rec[8] = (uint8_t)((magnitude >> 16) & 0xFFu);
-    rec[9] = (uint8_t)(magnitude >> 24);
+    myogen_pack_record(out_buf + out_len, r);
     out_len += QEMU_RECORD_BYTES;
     return 0;
 }
