@@ -103,6 +103,24 @@ class FixedModel:
         return not (self.envelope_min >> self.feature_shift >= self.vmin
                     and self.envelope_max >> self.feature_shift <= self.vmax)
 
+    @property
+    def dot_product_search(self) -> bool:
+        """Whether the 1-NN may rank prototypes by the score ``2 v.w - |w|^2`` in int32.
+
+        ``|v - w|^2 = |v|^2 - (2 v.w - |w|^2)`` and ``|v|^2`` is the same for
+        every prototype, so the largest score is the nearest prototype (the
+        Cortex-M4 path then needs one SMLAD per two channels, no SSUB16).
+        Needs: euclidean, 32-bit accumulator, an even channel count of at
+        most 8 (the query is held in four registers), ``2v`` inside int16
+        lanes and ``D * max(|vmin|, |vmax|)**2`` (which bounds ``|v|^2``,
+        ``|w|^2`` and so every score) inside int32.
+        """
+        peak = max(abs(self.vmin), abs(self.vmax))
+        return (self.metric == "euclidean" and self.accumulator_bits == 32
+                and self.channels % 2 == 0 and self.channels <= 8
+                and 2 * self.vmax <= INT16_MAX and 2 * self.vmin >= INT16_MIN
+                and self.channels * peak * peak <= INT32_MAX)
+
     def prototype_array(self) -> np.ndarray:
         return np.asarray(self.prototypes, dtype=np.int64).reshape(self.n_prototypes, self.channels)
 

@@ -1,0 +1,166 @@
+#!/usr/bin/env python3
+"""Firmware cost on the MK22: a reduced model against plain kNN.
+
+    python benchmarks/firmware_cost.py [--n-frames N] [--json] [--keep DIR]
+
+Trains two models on the bundled demo recording with the ``myogen`` CLI:
+
+* (a) ``dsm7``: DSM prototype reduction to M = 7 prototypes (``--prototypes 7``);
+* (b) ``knn``: no reduction (``--reduction none``): every training sample is a
+  prototype, the nearest-neighbour search plain kNN would run on the device.
+
+Each is generated, built as the MK22 image at -O2 and measured with
+``benchmarks/bench_firmware.py`` (``myogen_step`` in unicorn, instructions
+counted per basic block) over the whole demo stream from power-up. Printed per
+model: instructions per frame (mean/max/min), flash and static RAM
+(arm-none-eabi-size), stack (``-fstack-usage`` call tree and the measured
+high-water mark) and the bytes of the model tables in the image; then the
+(b)/(a) ratios and the cost targets of (a), met or not. It prints figures and
+asserts nothing. (b) takes a few minutes: unicorn calls back once per basic
+block, and (b) runs ~8000 of them per frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+import bench_firmware as bench  # benchmarks/ is on sys.path when this runs as a script
+from myogen.errors import MyogenError
+from myogen.importers import demo_path
+from myogen.quantize import FixedModel
+
+MODELS = {
+    "dsm7": ("(a) DSM, M = 7", ["--prototypes", "7"]),
+    "knn": ("(b) no reduction (plain kNN)", ["--reduction", "none"]),
+}
+
+#: The cost targets of model (a) (M = 7, D = 8, the default model).
+TARGETS = {
+    "instructions_per_frame_max": ("worst-case instructions per frame", 500),
+    "table_bytes": ("model tables (bytes)", 256),
+    "flash_bytes": ("flash (bytes)", 8 * 1024),
+    "ram_bytes": ("static RAM (bytes)", 2 * 1024),
+}
+
+#: CMSIS order b0, b1, b2, -a1, -a2: without a myogen_biquad table in the image
+#: the Cortex-M4 code holds them as literals (at most these bytes).
+COEFFICIENT_BYTES = 5 * 4
+
+
+def train(name: str, options: list[str], root: Path) -> Path:
+    """The model directory `myogen train` writes for one configuration."""
+    out = root / name
+    cmd = [sys.executable, "-m", "myogen", "train", str(demo_path()), "--out", str(out), "--force",
+           "--quiet", "--no-cv", "--no-firmware", *options]
+    proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    if proc.returncode != 0:
+        raise MyogenError(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stdout}")
+    return out
+
+
+def table_bytes(elf: Path) -> tuple[int, dict]:
+    """Bytes of the model's tables in the image: its myogen_* data objects
+    (the application's own myogen_app_* excluded) plus the filter coefficients
+    when they are code literals."""
+    symbols = bench.Cortex_M4(elf).symbols
+    tables = {name: size for name, (_, size) in symbols.items()
+              if name.startswith("myogen_") and not name.startswith("myogen_app_")
+              and name not in ("myogen_init", "myogen_step")}
+    if "myogen_biquad" not in tables:
+        tables["coefficients (literals in myogen_step, at most)"] = COEFFICIENT_BYTES
+    return sum(tables.values()), tables
+
+
+def measure(name: str, model_dir: Path, frames: np.ndarray, root: Path) -> dict:
+    generated = bench._generated_dir(model_dir, root)
+    fixed = FixedModel.from_dict(json.loads((generated / "fixed_model.json").read_text()))
+    paths = bench.build_firmware(generated, root / f"{name}-mk22", "mk22")
+    report = bench.run(paths["elf"], frames, paths["su"])
+    report.pop("_results")
+    total, tables = table_bytes(paths["elf"])
+    report.update(model=name, prototypes=fixed.n_prototypes, channels=fixed.channels,
+                  table_bytes=total, tables=tables)
+    return report
+
+
+def _row(label: str, r: dict) -> list[str]:
+    stack = f"{r['stack_measured_bytes']} B measured"
+    if r.get("stack_myogen_step_static_bytes") is not None:
+        stack += f", {r['stack_myogen_step_static_bytes']} B call tree (-fstack-usage)"
+    return [
+        f"{label}: M = {r['prototypes']} prototypes, D = {r['channels']}",
+        f"  instructions/frame  mean {r['instructions_per_frame_mean']:.1f}  max {r['instructions_per_frame_max']}"
+        f"  min {r['instructions_per_frame_min']}  ({r['frames']} frames)",
+        f"  flash               {r['flash_bytes']} B (text {r['size']['text']} + data {r['size']['data']})",
+        f"  static RAM          {r['ram_bytes']} B (data {r['size']['data']} + bss {r['size']['bss']}),"
+        f" state {r['state_bytes']} B",
+        f"  stack               {stack}",
+        f"  model tables        {r['table_bytes']} B: "
+        + ", ".join(f"{k} {v}" for k, v in sorted(r["tables"].items(), key=lambda kv: -kv[1])),
+    ]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--n-frames", type=int, default=None, help="frames of the demo stream to run (default: all)")
+    p.add_argument("--keep", type=Path, help="keep the models and images in this directory")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = p.parse_args(argv)
+
+    frames = np.load(demo_path())["emg"][: args.n_frames]
+    reports = {}
+    try:
+        with tempfile.TemporaryDirectory(prefix="myogen-cost-") as tmp:
+            root = args.keep.resolve() if args.keep else Path(tmp)
+            root.mkdir(parents=True, exist_ok=True)
+            for name, (label, options) in MODELS.items():
+                print(f"{label}: training, building, emulating {len(frames)} frames ...", file=sys.stderr)
+                reports[name] = measure(name, train(name, options, root), frames, root)
+    except MyogenError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+    a, b = reports["dsm7"], reports["knn"]
+    ratios = {
+        "instructions_per_frame_mean": b["instructions_per_frame_mean"] / a["instructions_per_frame_mean"],
+        "instructions_per_frame_max": b["instructions_per_frame_max"] / a["instructions_per_frame_max"],
+        # the 1-NN and what follows it: the worst frame beyond the rest-gated one
+        "instructions_above_rest_path": ((b["instructions_per_frame_max"] - b["instructions_per_frame_min"])
+                                         / max(1, a["instructions_per_frame_max"] - a["instructions_per_frame_min"])),
+        "flash_bytes": b["flash_bytes"] / a["flash_bytes"],
+        "table_bytes": b["table_bytes"] / a["table_bytes"],
+    }
+    targets = {key: {"what": what, "limit": limit, "value": a[key], "met": a[key] <= limit}
+               for key, (what, limit) in TARGETS.items()}
+    if args.json:
+        print(json.dumps({"models": reports, "ratios_b_over_a": ratios, "targets_a": targets},
+                         indent=1, sort_keys=True))
+        return 0
+    lines = [f"MK22 image (-O2), {len(frames)} frames of {demo_path().name}, unicorn ({a['cpu_model']})", ""]
+    lines += _row(MODELS["dsm7"][0], a) + [""] + _row(MODELS["knn"][0], b) + [""]
+    lines += [
+        "(b)/(a)",
+        f"  instructions/frame  mean x{ratios['instructions_per_frame_mean']:.0f}"
+        f"  max x{ratios['instructions_per_frame_max']:.0f}",
+        f"  1-NN and decision   x{ratios['instructions_above_rest_path']:.0f} (max - min: instructions beyond the"
+        " rest-gated frame)",
+        f"  flash               x{ratios['flash_bytes']:.0f} (model tables x{ratios['table_bytes']:.0f})",
+        "",
+        "targets for (a)",
+    ]
+    lines += [f"  {t['what']:<34} {t['value']:>7} <= {t['limit']:<5} {'met' if t['met'] else 'NOT met'}"
+              for t in targets.values()]
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
