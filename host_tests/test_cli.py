@@ -10,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from myogen.cli import main
+from myogen.firmware import BUILD_TOOLS, missing_tools
 from myogen.importers import demo_path, load
 from myogen.reference import predict_stream
 from myogen.quantize import FixedModel
@@ -231,3 +232,30 @@ def test_help_explains():
         result = run(cmd, "--help")
         assert result.exit_code == 0 and len(result.output) > 200
     assert "--settle" in run("train", "--help").output
+
+
+def test_train_without_the_arm_toolchain_says_so_and_succeeds(tmp_path, monkeypatch):
+    import myogen.firmware as firmware
+
+    monkeypatch.setattr(firmware, "missing_tools", lambda tools: ["arm-none-eabi-gcc"])
+    result = run("train", "--out", tmp_path / "m", "--quiet", "--no-cv")
+    assert result.exit_code == 0, result.output
+    assert result.output.count("arm-none-eabi-gcc not found") == 1
+    assert not (tmp_path / "m" / "firmware").exists() and (tmp_path / "m" / "generated" / "myogen.c").is_file()
+    assert_user_error(run("build", tmp_path / "m" / "generated"), "arm-none-eabi-gcc")
+
+
+_MISSING_BUILD = missing_tools(BUILD_TOOLS)
+
+
+@pytest.mark.skipif(bool(_MISSING_BUILD), reason="missing on PATH: " + ", ".join(_MISSING_BUILD))
+def test_train_builds_firmware_with_the_toolchain(tmp_path):
+    from myogen.firmware import check_fcf
+
+    result = run("train", "--out", tmp_path / "m", "--quiet", "--no-cv")
+    assert result.exit_code == 0, result.output
+    fw = tmp_path / "m" / "firmware"
+    for name in ("myogen-mk22.elf", "myogen-mk22.bin", "myogen-mk22.hex", "myogen-mk22.map", "myogen-qemu.elf"):
+        assert (fw / name).is_file(), name
+    check_fcf(fw / "myogen-mk22.bin")
+    assert "myogen-mk22.elf (flash" in result.output

@@ -313,12 +313,11 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, fmt, gestures, **k
 def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> str:
     if skip:
         return "firmware: skipped (--no-firmware)"
-    try:
-        from .firmware import arm_toolchain_available, build_firmware, size_report
-    except ImportError:  # pragma: no cover - firmware module always ships
-        return "firmware: not available in this installation"
-    if not arm_toolchain_available():
-        return ("firmware: not built: arm-none-eabi-gcc is not installed (apt-get install --no-install-recommends "
+    from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
+
+    missing = missing_tools(BUILD_TOOLS)
+    if missing:
+        return (f"firmware: not built: {', '.join(missing)} not found (apt-get install --no-install-recommends "
                 "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)")
     out = model_dir / "firmware"
     lines = []
@@ -469,11 +468,12 @@ def generate(model_dir, out_dir, force, accumulator):
 @user_errors
 def build(generated_dir, board, out_dir):
     """Build a firmware image from a generated directory with arm-none-eabi-gcc."""
-    from .firmware import arm_toolchain_available, build_firmware, size_report
+    from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
 
-    if not arm_toolchain_available():
-        raise MyogenError("arm-none-eabi-gcc is not installed (apt-get install --no-install-recommends "
-                          "gcc-arm-none-eabi libnewlib-arm-none-eabi)")
+    missing = missing_tools(BUILD_TOOLS)
+    if missing:
+        raise MyogenError(f"{', '.join(missing)} not found (apt-get install --no-install-recommends "
+                          "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)")
     out_dir = out_dir or generated_dir.resolve().parent / "firmware"
     paths = build_firmware(generated_dir, out_dir, board)
     size = size_report(Path(paths["elf"]))
