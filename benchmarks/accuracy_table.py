@@ -102,7 +102,7 @@ def main() -> None:
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         for name, paths in all_sessions.items():
             rows = []
-            for i, row in enumerate(pool.map(run_one, paths)):
+            for row in pool.map(run_one, paths):
                 rows.append(row)
                 print(f"[{time.monotonic() - t0:7.1f}s] {name} {row['session']}: "
                       + ", ".join(f"{m} {pct(row[m]['accuracy_no_gate'])}" for m in METHODS), file=sys.stderr)

@@ -112,7 +112,7 @@ def main() -> int:
         print(f"{report['frames']} frames over {len(VARIANTS)} variants "
               f"(demo recording + {args.random_frames} random frames each), {report['seconds']} s")
         print(f"reference vs native: {report['mismatches']['native']} mismatches")
-        print(f"reference vs QEMU:   " + (f"{report['mismatches']['qemu']} mismatches" if use_qemu else "not run"))
+        print("reference vs QEMU:   " + (f"{report['mismatches']['qemu']} mismatches" if use_qemu else "not run"))
     return 1 if total else 0
 
 

@@ -215,7 +215,7 @@ def _fixed_point_predict(feats: Features, config: TrainingConfig, protos, labels
     return ReferencePredictor(quantize(model)).decide(env_q31)["gesture"].astype(np.int64)
 
 
-def _scores(y_true, y_pred, n_classes, rest_index) -> dict:
+def _scores(y_true, y_pred) -> dict:
     return {
         "accuracy": float(np.mean(y_true == y_pred)),
         "balanced_accuracy": float(balanced_accuracy(y_true, y_pred)),
@@ -278,12 +278,12 @@ def evaluate(
                 gated[gate.is_rest(mag_all[te])] = rest
             confusion += confusion_matrix(y, gated, n_classes)
             fold = {"repetition": int(feats.repetitions[te][0]), "test_frames": int(len(te))}
-            fold.update(_scores(y, gated, n_classes, rest))
-            ungated = _scores(y, raw, n_classes, rest)
+            fold.update(_scores(y, gated))
+            ungated = _scores(y, raw)
             fold["accuracy_no_gate"] = ungated["accuracy"]
             fold["balanced_accuracy_no_gate"] = ungated["balanced_accuracy"]
             if fixed is not None:
-                fixed_scores = _scores(y, fixed, n_classes, rest)
+                fixed_scores = _scores(y, fixed)
                 fold["accuracy_fixed"] = fixed_scores["accuracy"]
                 fold["balanced_accuracy_fixed"] = fixed_scores["balanced_accuracy"]
             if rest is not None:
