@@ -171,13 +171,13 @@ def test_predict_is_the_fixed_point_reference(tmp_path, demo_model):
     result = run("predict", out, demo_path(), "--csv", csv_path)
     assert result.exit_code == 0, result.output
     lines = csv_path.read_text().splitlines()
-    assert lines[0] == "frame,gesture,scale_q15"
+    assert lines[0] == "gesture,scale_q15"
     rec = load(demo_path())
     assert len(lines) == rec.n_frames + 1
     fixed = FixedModel.from_dict(json.loads((out / "generated" / "fixed_model.json").read_text()))
     expected = predict_stream(fixed, rec.emg.astype(np.int8))
-    got_scale = np.array([int(ln.split(",")[2]) for ln in lines[1:]])
-    got_gesture = [ln.split(",")[1] for ln in lines[1:]]
+    got_scale = np.array([int(ln.split(",")[1]) for ln in lines[1:]])
+    got_gesture = [ln.split(",")[0] for ln in lines[1:]]
     assert np.array_equal(got_scale, expected["scale_q15"])
     assert got_gesture == [fixed.gestures[g] for g in expected["gesture"]]
     assert_user_error(run("predict", out, demo_path(), "--csv", csv_path), "--force")

@@ -422,7 +422,8 @@ def predict(model_dir, source, csv_path, fmt, force):
     Labels are ignored and nothing is trimmed: the frames form one
     continuous stream from power-up. Uses the bit-exact fixed-point
     reference, so the output is what the firmware computes. Writes one row
-    per frame: frame,gesture,scale_q15 (scale 0..32767 = 0..1).
+    per frame, in order, with the columns gesture,scale_q15 (the gesture's
+    name; the proportional scale as a Q15 integer, 0..32767 = 0..1).
     """
     from .reference import predict_stream
 
@@ -432,8 +433,8 @@ def predict(model_dir, source, csv_path, fmt, force):
     _, frames = _stream(source, fmt)
     results = predict_stream(fixed, frames)
     names = np.asarray(fixed.gestures)
-    rows = ["frame,gesture,scale_q15"]
-    rows += [f"{i},{g},{s}" for i, (g, s) in enumerate(zip(names[results["gesture"]], results["scale_q15"]))]
+    rows = ["gesture,scale_q15"]
+    rows += [f"{g},{s}" for g, s in zip(names[results["gesture"]], results["scale_q15"])]
     _write_file_atomic(csv_path, "\n".join(rows) + "\n", force, "--csv")
     counts = {g: int(c) for g, c in zip(fixed.gestures, np.bincount(results["gesture"], minlength=len(names)))}
     click.echo(f"{len(results)} frames -> {csv_path}: " + ", ".join(f"{g} {c}" for g, c in counts.items()))
