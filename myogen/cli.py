@@ -251,10 +251,11 @@ def main():
 @click.option("--no-firmware", is_flag=True, help="Skip the arm-none-eabi build even if the toolchain is there.")
 @click.option("--no-cv", is_flag=True, help="Skip the cross-validation (faster; no accuracy printed).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object instead of text.")
 @data_options
 @model_options
 @user_errors
-def train(sources, out_dir, force, no_firmware, no_cv, quiet, fmt, gestures, **kw):
+def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gestures, **kw):
     """Fit a model on SOURCES and write it, with generated C and firmware, to --out.
 
     Prints the leave-one-repetition-out accuracy of the configured pipeline
@@ -290,11 +291,27 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, fmt, gestures, **k
             progress(f"quantiser: {note}")
         (staging.tmp / "model.json").write_text(model.to_json())
         write_generated(fixed, staging.tmp / "generated")
-        firmware_note = _maybe_build_firmware(staging.tmp, no_firmware, progress)
+        firmware = _maybe_build_firmware(staging.tmp, no_firmware, progress)
         staging.commit()
     except BaseException:
         staging.discard()
         raise
+    summary = {
+        "model": str(out_dir / "model.json"),
+        "gestures": list(model.gestures),
+        "prototypes": int(len(model.prototypes)),
+        "cross_validation": None if cv is None else {
+            "method": method, "folds": cv["folds"],
+            **{k: v for k, v in cv["methods"][method].items() if k not in ("folds", "confusion")},
+        },
+        "generated": str(out_dir / "generated"),
+        "fixed_point": {"feature_shift": fixed.feature_shift, "accumulator_bits": fixed.accumulator_bits,
+                        "distance_bound": fixed.distance_bound, "notes": list(fixed.notes)},
+        "firmware": firmware,
+    }
+    if as_json:
+        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+        return
     click.echo(f"model: {out_dir / 'model.json'} ({len(model.gestures)} gestures, "
                f"{len(model.prototypes)} prototypes, {model.metric}, normalise {model.normalization})")
     if cv is not None:
@@ -307,27 +324,29 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, fmt, gestures, **k
             click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation)")
     click.echo(f"generated C: {out_dir / 'generated'} (feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance, bound {fixed.distance_bound})")
-    click.echo(firmware_note.replace(str(staging.tmp), str(out_dir)))
+    if "skipped" in firmware:
+        click.echo(f"firmware: not built: {firmware['skipped']}")
+    for image in (v for k, v in firmware.items() if k != "skipped"):
+        click.echo(f"firmware: {out_dir / 'firmware' / image['elf']} (flash {image['flash']} B, RAM {image['ram']} B)")
 
 
-def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> str:
+def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
+    """Build both images into model_dir/firmware; board -> sizes, or {"skipped": why}."""
     if skip:
-        return "firmware: skipped (--no-firmware)"
+        return {"skipped": "--no-firmware"}
     from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
 
     missing = missing_tools(BUILD_TOOLS)
     if missing:
-        return (f"firmware: not built: {', '.join(missing)} not found (apt-get install --no-install-recommends "
-                "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)")
-    out = model_dir / "firmware"
-    lines = []
+        return {"skipped": f"{', '.join(missing)} not found (apt-get install --no-install-recommends "
+                           "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)"}
+    images = {}
     for board in ("mk22", "qemu"):
         progress(f"building the {board} image")
-        paths = build_firmware(model_dir / "generated", out, board)
-        elf = Path(paths["elf"])
-        size = size_report(elf)
-        lines.append(f"firmware: {model_dir / 'firmware' / elf.name} (flash {size['flash']} B, RAM {size['ram']} B)")
-    return "\n".join(lines)
+        paths = build_firmware(model_dir / "generated", model_dir / "firmware", board)
+        size = size_report(Path(paths["elf"]))
+        images[board] = {"elf": Path(paths["elf"]).name, "flash": size["flash"], "ram": size["ram"]}
+    return images
 
 
 @main.command(epilog=DATA_HELP)
