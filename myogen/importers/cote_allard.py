@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import MYO_CHANNELS, MYO_SAMPLE_RATE, Recording
+from ..recording import MYO_CHANNELS, Recording
+from ._files import matching_files, stack_segments
 from ._text import check_int8
 
 LABELS = (
@@ -54,30 +55,8 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
     path = Path(path)
     if not path.is_dir():
         raise DataError(f"{path}: a Côté-Allard session is a folder of classe_<i>.dat files")
-    files = []
-    for p in path.iterdir():
-        m = _FILE.match(p.name)
-        if m and p.is_file():
-            files.append((int(m.group(1)), p))
-    if not files:
-        raise DataError(f"{path}: no classe_<i>.dat files (Côté-Allard layout)")
-    files.sort()
+    files = [(i, p) for (i,), p in matching_files(path, _FILE, "classe_<i>.dat", "Côté-Allard")]
     present = sorted({i % len(LABELS) for i, _ in files})
     index = {lab: k for k, lab in enumerate(present)}
-    emg, labels, reps, segs = [], [], [], []
-    for segment, (i, file) in enumerate(files):
-        frames = read_file(file)
-        n = len(frames)
-        emg.append(frames)
-        labels.append(np.full(n, index[i % len(LABELS)], dtype=np.int64))
-        reps.append(np.full(n, i // len(LABELS), dtype=np.int64))
-        segs.append(np.full(n, segment, dtype=np.int64))
-    return Recording(
-        emg=np.concatenate(emg).astype(np.int16),
-        labels=np.concatenate(labels),
-        repetitions=np.concatenate(reps),
-        segments=np.concatenate(segs),
-        sample_rate=MYO_SAMPLE_RATE,
-        gestures=tuple(LABELS[lab] for lab in present),
-        sources=(str(path),),
-    )
+    parts = [(read_file(file), index[i % len(LABELS)], i // len(LABELS)) for i, file in files]
+    return stack_segments(parts, tuple(LABELS[lab] for lab in present), path)

@@ -13,11 +13,11 @@ import json
 import re
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import DataError
 from ..gestures import canonical_name
-from ..recording import MYO_CHANNELS, MYO_SAMPLE_RATE, Recording
+from ..recording import MYO_CHANNELS, Recording
+from ._files import matching_files, stack_segments
 from ._text import check_field_count, check_int8, parse_ints, read_lines, require_rows
 
 _FILE = re.compile(r"R_(\d+)_C_(\d+)\.csv\Z")
@@ -49,14 +49,7 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
     path = Path(path)
     if not path.is_dir():
         raise DataError(f"{path}: the LibEMG layout is a folder of R_<rep>_C_<class>.csv files")
-    files = []
-    for p in path.iterdir():
-        m = _FILE.match(p.name)
-        if m and p.is_file():
-            files.append((int(m.group(1)), int(m.group(2)), p))
-    if not files:
-        raise DataError(f"{path}: no R_<rep>_C_<class>.csv files (LibEMG layout)")
-    files.sort()
+    files = [(rep, cls, p) for (rep, cls), p in matching_files(path, _FILE, "R_<rep>_C_<class>.csv", "LibEMG")]
     meta = read_metadata(path)
 
     def name_of(cls: int, file: Path) -> str:
@@ -80,24 +73,12 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
     for (_, cls, _), name in sorted(zip(files, names), key=lambda t: t[0][1]):
         if name not in gestures:
             gestures.append(name)
-    emg, labels, reps, segs = [], [], [], []
-    for segment, ((rep, _, file), name) in enumerate(zip(files, names)):
+    parts = []
+    for (rep, _, file), name in zip(files, names):
         lines = read_lines(file)
         check_field_count(lines, MYO_CHANNELS, f"{MYO_CHANNELS} channels")
         values, numbers = parse_ints(lines, MYO_CHANNELS)
         require_rows(lines, len(values))
         check_int8(file, values, numbers)
-        n = len(values)
-        emg.append(values)
-        labels.append(np.full(n, gestures.index(name), dtype=np.int64))
-        reps.append(np.full(n, rep, dtype=np.int64))
-        segs.append(np.full(n, segment, dtype=np.int64))
-    return Recording(
-        emg=np.concatenate(emg).astype(np.int16),
-        labels=np.concatenate(labels),
-        repetitions=np.concatenate(reps),
-        segments=np.concatenate(segs),
-        sample_rate=MYO_SAMPLE_RATE,
-        gestures=tuple(gestures),
-        sources=(str(path),),
-    )
+        parts.append((values, gestures.index(name), rep))
+    return stack_segments(parts, tuple(gestures), path)

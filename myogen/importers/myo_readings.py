@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import MYO_CHANNELS, MYO_SAMPLE_RATE, Recording
+from ..recording import MYO_CHANNELS, Recording
+from ._files import matching_files, stack_segments
 from ._text import check_field_count, check_int8, parse_ints, read_lines, require_rows
 
 LABELS = (
@@ -39,20 +40,12 @@ _FIELDS = MYO_CHANNELS + 1
 
 def session_files(folder: Path) -> list[tuple[int, Path]]:
     """(label, path) of the ``<label>.txt`` files in ``folder``, by label."""
-    found = []
-    for p in folder.iterdir():
-        m = _FILE.match(p.name)
-        if m and p.is_file():
-            label = int(m.group(1))
-            if label >= len(LABELS):
-                raise DataError(
-                    f"{p}: no myo-readings gesture has label {label} "
-                    f"(0..{len(LABELS) - 1}: {', '.join(LABELS)})"
-                )
-            found.append((label, p))
-    if not found:
-        raise DataError(f"{folder}: no <label>.txt files (myo-readings layout)")
-    found.sort()
+    found = [(label, p) for (label,), p in matching_files(folder, _FILE, "<label>.txt", "myo-readings")]
+    for label, p in found:
+        if label >= len(LABELS):
+            raise DataError(
+                f"{p}: no myo-readings gesture has label {label} (0..{len(LABELS) - 1}: {', '.join(LABELS)})"
+            )
     return found
 
 
@@ -128,21 +121,9 @@ def load(
     remap = np.zeros(len(LABELS), dtype=np.int64)
     for lab, i in index.items():
         remap[lab] = i
-    emg_all, lab_all, rep_all, seg_all = [], [], [], []
-    for segment, (label, emg, labels, reps) in enumerate(parts):
-        n = len(labels)
+    stacked = []
+    for label, emg, labels, reps in parts:
         if reps is None:  # 0.txt: equal contiguous blocks, one per repetition
-            reps = (np.arange(n, dtype=np.int64) * max_reps) // n
-        emg_all.append(emg)
-        lab_all.append(remap[labels])
-        rep_all.append(reps)
-        seg_all.append(np.full(n, segment, dtype=np.int64))
-    return Recording(
-        emg=np.concatenate(emg_all).astype(np.int16),
-        labels=np.concatenate(lab_all),
-        repetitions=np.concatenate(rep_all),
-        segments=np.concatenate(seg_all),
-        sample_rate=MYO_SAMPLE_RATE,
-        gestures=tuple(LABELS[lab] for lab in present),
-        sources=(str(path),),
-    )
+            reps = (np.arange(len(labels), dtype=np.int64) * max_reps) // len(labels)
+        stacked.append((emg, remap[labels], reps))
+    return stack_segments(stacked, tuple(LABELS[lab] for lab in present), path)
