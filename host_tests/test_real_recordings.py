@@ -54,8 +54,8 @@ needs_shared = pytest.mark.skipif(
 
 @needs_shared
 def test_all_shared_sessions_are_found():
-    names = {p.parent.parent.name if p.name.startswith("t") else p.name for p in _sessions()}
-    assert len(_sessions()) == 12 + 18 * 3 + 22 + 6, names
+    """12 myo-readings sessions, 18 x 3 + 22 Côté-Allard sessions, 6 LibEMG trials."""
+    assert len(_sessions()) == 12 + 18 * 3 + 22 + 6
 
 
 @needs_shared
