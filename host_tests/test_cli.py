@@ -265,7 +265,7 @@ def test_train_json_summary_is_machine_readable(tmp_path):
     result = run("train", "--out", tmp_path / "m", "--quiet", "--no-firmware", "--json")
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
-    assert summary["prototypes"] == 6 and summary["firmware"] == {"skipped": "--no-firmware"}
+    assert summary["prototypes"] == 6 and summary["firmware"] == {"skipped": "skipped with --no-firmware"}
     cv = summary["cross_validation"]
     assert cv["folds"] == 6 and 0.8 < cv["accuracy_no_gate"] <= 1
     assert abs(cv["accuracy_fixed"] - cv["accuracy"]) < 0.005

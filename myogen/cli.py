@@ -333,13 +333,13 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
 def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
     """Build both images into model_dir/firmware; board -> sizes, or {"skipped": why}."""
     if skip:
-        return {"skipped": "--no-firmware"}
+        return {"skipped": "skipped with --no-firmware"}
     from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
 
     missing = missing_tools(BUILD_TOOLS)
     if missing:
-        return {"skipped": f"{', '.join(missing)} not found (apt-get install --no-install-recommends "
-                           "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)"}
+        return {"skipped": f"{', '.join(missing)} not found; install with apt-get install "
+                           "--no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi cmake"}
     images = {}
     for board in ("mk22", "qemu"):
         progress(f"building the {board} image")
