@@ -88,3 +88,24 @@ def test_qemu_image_on_a_real_stream_is_byte_identical(tmp_path, which):
     elf = build_firmware(gen, tmp_path / "fw", "qemu", generated_werror=True)["elf"]
     got = run_qemu(elf, frames)
     assert got.tobytes() == predict_stream(fixed, frames).tobytes()
+
+
+@pytest.mark.parametrize("which", ["demo", "myo-readings 19999-2"])
+def test_sanitized_host_build_on_a_real_stream(tmp_path, which):
+    """-fsanitize=address,undefined on a recorded stream: clean, and the same integers."""
+    import shutil
+
+    from myogen.native import build_host_runner, run_host_runner
+
+    if shutil.which("cc") is None:
+        pytest.skip("no host C compiler (cc) on PATH")
+    if which == "demo":
+        path = demo_path()
+    else:
+        if SHARED is None:
+            pytest.skip("shared Myo datasets not found (../shared/datasets or $MYOGEN_SHARED_DATASETS)")
+        path = SHARED / "myo-readings-subset" / "_readings_right_hand" / "19999-2"
+    rec, fixed = _trained(path)
+    frames = rec.emg.astype(np.int8)
+    runner = build_host_runner(write_generated(fixed, tmp_path / "gen"), tmp_path / "host", sanitize=True)
+    assert run_host_runner(runner, frames).tobytes() == predict_stream(fixed, frames).tobytes()
