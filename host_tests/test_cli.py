@@ -270,3 +270,22 @@ def test_train_json_summary_is_machine_readable(tmp_path):
     assert cv["folds"] == 6 and 0.8 < cv["accuracy_no_gate"] <= 1
     assert abs(cv["accuracy_fixed"] - cv["accuracy"]) < 0.005
     assert summary["fixed_point"]["accumulator_bits"] == 32
+
+
+def test_progress_draws_a_bar_on_a_terminal_and_lines_in_a_log(capsys):
+    from myogen.cli import Progress
+
+    bar = Progress(quiet=False)
+    bar.tty = True
+    bar("dsm-knn fold 1/4")
+    bar("dsm-knn fold 3/4")
+    bar("fitting the final model")
+    err = capsys.readouterr().err
+    assert "\r" in err and "[############------------] 3/4" in err
+    assert err.rstrip().endswith("fitting the final model")
+    log = Progress(quiet=False)
+    log.tty = False
+    log("dsm-knn fold 1/4")
+    assert capsys.readouterr().err.endswith("dsm-knn fold 1/4\n")
+    Progress(quiet=True)("anything")
+    assert capsys.readouterr().err == ""

@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import json
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -70,15 +71,43 @@ def user_errors(fn):
 
 
 class Progress:
-    """Stage messages on stderr, with elapsed time; silent with --quiet."""
+    """Progress on stderr, silent with --quiet.
+
+    A message ending in ``i/n`` (a fold, a sweep step) is a step of a loop:
+    on a terminal it redraws one progress-bar line; in a log (not a
+    terminal) every message is its own line, with the elapsed time.
+    """
+
+    _STEP = re.compile(r"(.*?)\s*(\d+)/(\d+)$")
+    WIDTH = 24
 
     def __init__(self, quiet: bool):
         self.quiet = quiet
         self.start = time.monotonic()
+        self.tty = sys.stderr.isatty()
+        self.open_bar = False
 
     def __call__(self, message: str) -> None:
-        if not self.quiet:
-            click.echo(f"[{time.monotonic() - self.start:6.1f}s] {message}", err=True)
+        if self.quiet:
+            return
+        stamp = f"[{time.monotonic() - self.start:6.1f}s]"
+        step = self._STEP.match(message) if self.tty else None
+        if step:
+            label, current, total = step.group(1), int(step.group(2)), int(step.group(3))
+            filled = self.WIDTH * (current - 1) // max(total, 1)  # step `current` is under way
+            bar = "#" * filled + "-" * (self.WIDTH - filled)
+            click.echo(f"\r{stamp} {label} [{bar}] {current}/{total}\033[K", err=True, nl=False)
+            self.open_bar = True
+            return
+        if self.open_bar:
+            click.echo("", err=True)
+            self.open_bar = False
+        click.echo(f"{stamp} {message}", err=True)
+
+    def close(self) -> None:
+        if self.open_bar:
+            click.echo("", err=True)
+            self.open_bar = False
 
 
 # -- shared options ----------------------------------------------------------
@@ -296,6 +325,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     except BaseException:
         staging.discard()
         raise
+    progress.close()
     summary = {
         "model": str(out_dir / "model.json"),
         "gestures": list(model.gestures),
@@ -391,11 +421,13 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     result["seconds"] = round(time.monotonic() - t0, 3)
     result["provenance"] = _provenance(rec, paths)
     result["myogen_version"] = __version__
+    progress.close()
     click.echo(_table(result))
     if k_sweep:
         from .pipeline import k_sweep as run_sweep
 
         sweep = run_sweep(feats, config, progress=progress)
+        progress.close()
         result["k_sweep"] = sweep
         click.echo(f"\nk sweep (no rest gate), k = 1..{sweep['k'][-1]}:")
         click.echo(f"{'metric/weighting':<24}{'k=1':>8}{'best':>8}{'best k':>8}{'k/n':>9}")
