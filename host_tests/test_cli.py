@@ -208,7 +208,7 @@ def test_generate_and_verify_native(tmp_path, demo_model):
     assert_user_error(run("generate", out, "--out", gen), "--force")
     result = run("verify", out, demo_path(), "--no-qemu", "--json")
     assert result.exit_code == 0, result.output
-    report = json.loads(result.output)
+    report = json.loads(result.stdout)
     assert report["mismatches"] == 0 and report["targets"]["native"]["compared"] == load(demo_path()).n_frames
 
 
@@ -264,7 +264,7 @@ def test_train_builds_firmware_with_the_toolchain(tmp_path):
 def test_train_json_summary_is_machine_readable(tmp_path):
     result = run("train", "--out", tmp_path / "m", "--quiet", "--no-firmware", "--json")
     assert result.exit_code == 0, result.output
-    summary = json.loads(result.output)
+    summary = json.loads(result.stdout)
     assert summary["prototypes"] == 6 and summary["firmware"] == {"skipped": "skipped with --no-firmware"}
     cv = summary["cross_validation"]
     assert cv["folds"] == 6 and 0.8 < cv["accuracy_no_gate"] <= 1

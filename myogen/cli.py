@@ -466,8 +466,9 @@ def _stream(source: Path, fmt: str):
 @click.option("--csv", "csv_path", required=True, type=click.Path(path_type=Path), help="CSV file to write.")
 @click.option("--format", "fmt", type=click.Choice(FORMAT_CHOICES), default="auto", show_default=True)
 @click.option("--force", is_flag=True, help="Replace --csv if it exists.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @user_errors
-def predict(model_dir, source, csv_path, fmt, force):
+def predict(model_dir, source, csv_path, fmt, force, quiet):
     """Run every frame of SOURCE through the model, in file order.
 
     Labels are ignored and nothing is trimmed: the frames form one
@@ -481,7 +482,9 @@ def predict(model_dir, source, csv_path, fmt, force):
     fixed = _fixed_model_for(model_dir)
     if csv_path.exists() and not force:
         raise ParameterError(f"--csv {csv_path} already exists (use --force to replace it)")
+    progress = Progress(quiet)
     _, frames = _stream(source, fmt)
+    progress(f"running {len(frames)} frames through the fixed-point reference")
     results = predict_stream(fixed, frames)
     names = np.asarray(fixed.gestures)
     rows = ["gesture,scale_q15"]
@@ -540,8 +543,9 @@ def build(generated_dir, board, out_dir):
 @click.option("--format", "fmt", type=click.Choice(FORMAT_CHOICES), default="auto", show_default=True)
 @click.option("--no-qemu", is_flag=True, help="Compare the reference with the native build only.")
 @click.option("--json", "json_out", is_flag=True, help="Print the report as JSON.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @user_errors
-def verify(model_dir, source, fmt, no_qemu, json_out):
+def verify(model_dir, source, fmt, no_qemu, json_out, quiet):
     """Run SOURCE through the reference, the native C and the QEMU image; compare.
 
     Every field of every frame's result must agree bit for bit. Exit 1 on
@@ -553,11 +557,15 @@ def verify(model_dir, source, fmt, no_qemu, json_out):
 
     generated = model_dir / "generated"
     fixed = _fixed_model_for(model_dir)
+    progress = Progress(quiet)
     _, frames = _stream(source, fmt)
+    progress(f"reference: {len(frames)} frames")
     reference = predict_stream(fixed, frames)
     report = {"frames": int(len(frames)), "targets": {}}
+    progress("native build (cffi)")
     report["targets"]["native"] = _compare(reference, load_native(generated).run(frames))
     if not no_qemu:
+        progress("QEMU image (mps2-an386)")
         report["targets"]["qemu"] = _qemu_compare(model_dir, generated, frames, reference)
     mismatches = sum(t.get("mismatches", 0) for t in report["targets"].values())
     report["mismatches"] = mismatches
