@@ -23,6 +23,12 @@ def run(*args):
     return result
 
 
+def stdout_json(result):
+    """The JSON object a command printed (older click mixes stderr into the output)."""
+    text = result.stdout
+    return json.loads(text[text.index("{"): text.rindex("}") + 1])
+
+
 def assert_user_error(result, *words):
     """Exit 2, one line naming the problem, no traceback."""
     assert result.exit_code == 2, result.output
@@ -208,7 +214,7 @@ def test_generate_and_verify_native(tmp_path, demo_model):
     assert_user_error(run("generate", out, "--out", gen), "--force")
     result = run("verify", out, demo_path(), "--no-qemu", "--json")
     assert result.exit_code == 0, result.output
-    report = json.loads(result.stdout)
+    report = stdout_json(result)
     assert report["mismatches"] == 0 and report["targets"]["native"]["compared"] == load(demo_path()).n_frames
 
 
@@ -264,7 +270,7 @@ def test_train_builds_firmware_with_the_toolchain(tmp_path):
 def test_train_json_summary_is_machine_readable(tmp_path):
     result = run("train", "--out", tmp_path / "m", "--quiet", "--no-firmware", "--json")
     assert result.exit_code == 0, result.output
-    summary = json.loads(result.stdout)
+    summary = stdout_json(result)
     assert summary["prototypes"] == 6 and summary["firmware"] == {"skipped": "skipped with --no-firmware"}
     cv = summary["cross_validation"]
     assert cv["folds"] == 6 and 0.8 < cv["accuracy_no_gate"] <= 1
