@@ -73,16 +73,19 @@ def test_session_stream_is_bit_exact(tmp_path, session):
 _missing = missing_tools(BUILD_TOOLS + QEMU_TOOLS)
 
 
+def _stream_path(which: str) -> Path:
+    """"demo" (bundled) or "myo-readings <session>" (skips when the shared data is absent)."""
+    if which == "demo":
+        return demo_path()
+    if SHARED is None:
+        pytest.skip("shared Myo datasets not found (../shared/datasets or $MYOGEN_SHARED_DATASETS)")
+    return SHARED / "myo-readings-subset" / "_readings_right_hand" / which.split()[-1]
+
+
 @pytest.mark.skipif(bool(_missing), reason="missing on PATH: " + ", ".join(_missing))
 @pytest.mark.parametrize("which", ["demo", "myo-readings 21547-2"])
 def test_qemu_image_on_a_real_stream_is_byte_identical(tmp_path, which):
-    if which == "demo":
-        path = demo_path()
-    else:
-        if SHARED is None:
-            pytest.skip("shared Myo datasets not found (../shared/datasets or $MYOGEN_SHARED_DATASETS)")
-        path = SHARED / "myo-readings-subset" / "_readings_right_hand" / "21547-2"
-    rec, fixed = _trained(path)
+    rec, fixed = _trained(_stream_path(which))
     frames = rec.emg.astype(np.int8)
     gen = write_generated(fixed, tmp_path / "gen")
     elf = build_firmware(gen, tmp_path / "fw", "qemu", generated_werror=True)["elf"]
@@ -99,13 +102,7 @@ def test_sanitized_host_build_on_a_real_stream(tmp_path, which):
 
     if shutil.which("cc") is None:
         pytest.skip("no host C compiler (cc) on PATH")
-    if which == "demo":
-        path = demo_path()
-    else:
-        if SHARED is None:
-            pytest.skip("shared Myo datasets not found (../shared/datasets or $MYOGEN_SHARED_DATASETS)")
-        path = SHARED / "myo-readings-subset" / "_readings_right_hand" / "19999-2"
-    rec, fixed = _trained(path)
+    rec, fixed = _trained(_stream_path(which))
     frames = rec.emg.astype(np.int8)
     runner = build_host_runner(write_generated(fixed, tmp_path / "gen"), tmp_path / "host", sanitize=True)
     assert run_host_runner(runner, frames).tobytes() == predict_stream(fixed, frames).tobytes()

@@ -16,6 +16,8 @@ on every run (only the zip container's timestamps differ).
 
 from __future__ import annotations
 
+import dataclasses
+
 import argparse
 from pathlib import Path
 
@@ -40,15 +42,7 @@ def make_demo(dataset: Path) -> Recording:
     rec = myo_readings.load(session, only=only)
     if rec.gestures != GESTURES:
         raise SystemExit(f"unexpected gestures {rec.gestures}")
-    return Recording(
-        emg=rec.emg,
-        labels=rec.labels,
-        repetitions=rec.repetitions,
-        segments=rec.segments,
-        sample_rate=rec.sample_rate,
-        gestures=rec.gestures,
-        sources=(SOURCE,),
-    )
+    return dataclasses.replace(rec, sources=(SOURCE,))
 
 
 def main(argv: list[str] | None = None) -> None:
