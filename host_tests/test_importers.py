@@ -390,8 +390,10 @@ def test_csv_other_channel_counts_parse(tmp_path: Path) -> None:
     path = _write_csv(tmp_path / "four.csv", [_row([1, 2, 3, 4], "rest", 0)] * 3, header="c0,c1,c2,c3,label,repetition")
     rec = load_sources([path])
     assert rec.n_channels == 4
-    with pytest.raises(DataError, match="expected 8 EMG channels"):
+    with pytest.raises(DataError, match=r"four\.csv: 4 EMG channel\(s\), expected 8"):
         rec.require_channels(8)
+    with pytest.raises(DataError, match=r"four\.csv, line 1: the header names 4 EMG channel\(s\).*expected 8"):
+        load_sources([path], channels=8)
 
 
 @pytest.mark.parametrize("header", [

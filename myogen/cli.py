@@ -26,6 +26,8 @@ import numpy as np
 from . import __version__
 from .errors import MyogenError, ParameterError
 from .gestures import parse_gesture_list
+from .importers import MAX_LINE_BYTES, MAX_TEXT_BYTES
+from .recording import MAX_FRAMES, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE
 
 FORMAT_CHOICES = ("auto", "myo-readings", "cote-allard", "libemg", "csv", "npz")
 
@@ -40,6 +42,11 @@ with myogen is used (cut from the MIT-licensed myo-readings dataset).
 Bad lines: a text file with a few malformed lines (at most 5 or 0.1 % of
 its lines, whichever is more) is read with a warning that counts them;
 more than that is an error naming the file and the first bad line.
+\b
+Limits, refused by their cost before the data is held in memory: text
+files up to {MAX_TEXT_BYTES >> 30} GiB with lines up to {MAX_LINE_BYTES >> 10} KiB, {MAX_FRAMES:,} frames in
+all, sample rates {MIN_SAMPLE_RATE:g}..{MAX_SAMPLE_RATE:g} Hz.
+With --gestures, the files and lines of other gestures are not read.
 """
 
 
@@ -185,10 +192,10 @@ def _load(sources, fmt, gestures, progress):
     if not sources:
         progress(f"no SOURCES given: using the bundled demo recording {demo_path().name}")
     progress(f"reading {len(paths)} source(s)")
-    rec = load_sources(paths, None if fmt == "auto" else fmt, class_names=names)
+    # the selection goes to the importers: files and lines of other gestures are not validated
+    rec = load_sources(paths, None if fmt == "auto" else fmt, class_names=names, select=names, channels=8)
     if names:
         rec = select_gestures(rec, names)
-    rec.require_channels(8, "the data")
     progress(f"{rec.n_frames} frames, {rec.n_channels} channels at {rec.sample_rate:g} Hz, "
              f"gestures: {', '.join(rec.gestures)}")
     return rec, paths

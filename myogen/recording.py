@@ -18,6 +18,27 @@ from .errors import DataError, ParameterError
 MYO_CHANNELS = 8
 MYO_SAMPLE_RATE = 200.0
 INT8_MIN, INT8_MAX = -128, 127
+# What an importer reads at most; beyond it the input is refused before it is allocated.
+MAX_FRAMES = 20_000_000  # ~28 hours at 200 Hz, ~0.8 GB in memory
+MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 1.0, 100_000.0  # Hz a recording may declare
+
+
+def check_sample_rate(rate: float, where: str) -> float:
+    """``rate`` as a float if it is a plausible sample rate, else an error naming ``where``."""
+    try:
+        value = float(rate)
+    except (TypeError, ValueError, OverflowError):
+        value = float("nan")
+    if not (MIN_SAMPLE_RATE <= value <= MAX_SAMPLE_RATE):
+        raise DataError(
+            f"{where}: sample rate {rate} Hz is not a plausible sample rate "
+            f"({MIN_SAMPLE_RATE:g}..{MAX_SAMPLE_RATE:g} Hz; the Myo records at {MYO_SAMPLE_RATE:g} Hz)"
+        )
+    return value
+
+
+def _named(rec: "Recording") -> str:
+    return ", ".join(rec.sources) if rec.sources else "(unnamed recording)"
 
 
 @dataclass(frozen=True)
@@ -100,8 +121,8 @@ class Recording:
     # -- checks ---------------------------------------------------------
     def require_channels(self, channels: int, where: str = "") -> None:
         if self.n_channels != channels:
-            at = f" in {where}" if where else ""
-            raise DataError(f"expected {channels} EMG channels{at}, found {self.n_channels}")
+            at = where or _named(self)
+            raise DataError(f"{at}: {self.n_channels} EMG channel(s), expected {channels}")
 
     def require_int8_range(self, where: str = "") -> None:
         if self.n_frames and (self.emg.min() < INT8_MIN or self.emg.max() > INT8_MAX):
@@ -124,10 +145,18 @@ def concatenate(recordings: list[Recording]) -> Recording:
         raise DataError("no recordings to combine")
     rates = {r.sample_rate for r in recordings}
     if len(rates) != 1:
-        raise DataError(f"recordings have different sample rates: {sorted(rates)}")
+        listed = "; ".join(f"{_named(r)} at {r.sample_rate:g} Hz" for r in recordings)
+        raise DataError(f"sources recorded at different sample rates cannot be combined: {listed}")
     channels = {r.n_channels for r in recordings}
     if len(channels) != 1:
-        raise DataError(f"recordings have different channel counts: {sorted(channels)}")
+        listed = "; ".join(f"{_named(r)} with {r.n_channels}" for r in recordings)
+        raise DataError(f"sources with different channel counts cannot be combined: {listed}")
+    total = sum(r.n_frames for r in recordings)
+    if total > MAX_FRAMES:
+        raise DataError(
+            f"the sources hold {total} frames together, more than the {MAX_FRAMES} myogen reads "
+            f"({', '.join(_named(r) for r in recordings)})"
+        )
     gestures: list[str] = []
     for rec in recordings:
         for g in rec.gestures:

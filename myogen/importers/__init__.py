@@ -16,7 +16,7 @@ import importlib
 import re
 from pathlib import Path
 
-from ..errors import DataError, ParameterError
+from ..errors import DataError, MyogenError, ParameterError
 from ..gestures import canonical_name
 from ..recording import Recording, concatenate
 from ..resources import package_file
@@ -25,6 +25,10 @@ from ..resources import package_file
 class MyogenWarning(UserWarning):
     """Something in the input was odd but usable (e.g. a few skipped lines)."""
 
+
+# Text files beyond these sizes are refused before they are read (see docs/data-formats.md).
+MAX_TEXT_BYTES = 2 << 30  # 2 GiB
+MAX_LINE_BYTES = 64 << 10  # a data line is ~40 bytes; a 64 KiB "line" is not a recording
 
 FORMATS = ("myo-readings", "cote-allard", "libemg", "csv", "npz")
 
@@ -46,6 +50,8 @@ _FILE_SUFFIXES = {".csv": "csv", ".npz": "npz"}
 
 __all__ = [
     "FORMATS",
+    "MAX_LINE_BYTES",
+    "MAX_TEXT_BYTES",
     "MyogenWarning",
     "demo_path",
     "detect_format",
@@ -102,8 +108,20 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-def load(path: str | Path, fmt: str | None = None, class_names: tuple[str, ...] | None = None) -> Recording:
-    """Load one file or folder (format detected when ``fmt`` is None)."""
+def load(
+    path: str | Path,
+    fmt: str | None = None,
+    class_names: tuple[str, ...] | None = None,
+    *,
+    select: tuple[str, ...] | None = None,
+    channels: int | None = None,
+) -> Recording:
+    """Load one file or folder (format detected when ``fmt`` is None).
+
+    ``select`` (gesture names) keeps only those gestures: the files and
+    lines of the others are neither validated nor, where the layout allows,
+    read. ``channels`` is the channel count the data must have.
+    """
     path = Path(path)
     if fmt is None:
         fmt = detect_format(path)
@@ -112,14 +130,35 @@ def load(path: str | Path, fmt: str | None = None, class_names: tuple[str, ...] 
     elif not path.exists():
         raise DataError(f"{path}: no such file or folder")
     names = None if class_names is None else tuple(canonical_name(n) for n in class_names)
+    wanted = None if select is None else tuple(canonical_name(n) for n in select)
     module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
-    return module.load(path, class_names=names)
+    rec = module.load(path, class_names=names, select=wanted, channels=channels)
+    if channels is not None:
+        rec.require_channels(channels, str(path))
+    return rec
+
+
+def is_selected(name: str, select: tuple[str, ...] | None) -> bool:
+    """Whether a gesture named ``name`` in a file is wanted (always, without a selection).
+
+    With a selection, a name that cannot even be read as a gesture name is
+    simply not selected: only what was asked for can fail.
+    """
+    if select is None:
+        return True
+    try:
+        return canonical_name(name) in select
+    except MyogenError:
+        return False
 
 
 def load_sources(
     paths: list[str | Path],
     fmt: str | None = None,
     class_names: tuple[str, ...] | None = None,
+    *,
+    select: tuple[str, ...] | None = None,
+    channels: int | None = None,
 ) -> Recording:
     """Load every path and combine them with :func:`myogen.recording.concatenate`.
 
@@ -130,11 +169,15 @@ def load_sources(
         class_names: gesture names in class-index order, for formats whose
             labels are numbers without names (LibEMG without metadata, CSV
             with numeric labels); the CLI's ``--gestures``.
+        select: keep only these gestures (the CLI's ``--gestures`` too):
+            files and lines of other gestures are not validated.
+        channels: the channel count every path must have (an error names the file).
     """
     paths = list(paths)
     if not paths:
         raise DataError("no recording given")
-    return concatenate([load(p, fmt=fmt, class_names=class_names) for p in paths])
+    recs = [load(p, fmt=fmt, class_names=class_names, select=select, channels=channels) for p in paths]
+    return recs[0] if len(recs) == 1 else concatenate(recs)
 
 
 def save_npz(rec: Recording, path: str | Path) -> Path:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import MYO_SAMPLE_RATE, Recording
+from ..recording import MYO_CHANNELS, MYO_SAMPLE_RATE, Recording
 
 
 def matching_files(
@@ -39,6 +39,8 @@ def stack_segments(
 
     ``labels`` and ``repetitions`` are per-frame arrays or one value for the file.
     """
+    if not parts:  # nothing selected in this source
+        parts = [(np.zeros((0, MYO_CHANNELS), dtype=np.int16), 0, 0)]
     emg, labels, reps, segs = [], [], [], []
     for segment, (frames, label, rep) in enumerate(parts):
         n = len(frames)
@@ -47,7 +49,7 @@ def stack_segments(
         reps.append(np.broadcast_to(np.asarray(rep, dtype=np.int64), (n,)))
         segs.append(np.full(n, segment, dtype=np.int64))
     return Recording(
-        emg=np.concatenate(emg).astype(np.int16),
+        emg=np.concatenate(emg).astype(np.int16, copy=False),
         labels=np.concatenate(labels),
         repetitions=np.concatenate(reps),
         segments=np.concatenate(segs),

@@ -1,8 +1,11 @@
-"""Shared parsing for the comma-separated text layouts.
+"""Shared parsing for the comma-separated text layouts, in bounded memory.
 
-The fast path hands the whole file to numpy's C parser; only when that
-fails (or the lines do not all have the same number of fields) does a
-line-by-line parse run, to find the bad lines and report them by number.
+A file is read in blocks of whole lines (:data:`BLOCK_BYTES`); each block is
+parsed by numpy's C parser straight from its bytes, and only a block that
+numpy cannot take (a malformed line in it) is parsed line by line, to find
+the bad lines and report them by number. Integer fields are kept as int32
+(saturated: anything beyond is out of every range myogen accepts), so
+memory follows the file's content, never a Python object per line or field.
 
 Bad-line rule (also in ``docs/data-formats.md``): a file whose malformed
 lines number at most ``max(5, 0.1 % of its lines)`` loads with those lines
@@ -12,19 +15,28 @@ the first bad line.
 
 from __future__ import annotations
 
+import os
 import re
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DataError
-from ..recording import INT8_MAX, INT8_MIN
-from . import MyogenWarning
+from ..recording import INT8_MAX, INT8_MIN, MAX_FRAMES
+from . import MAX_LINE_BYTES, MAX_TEXT_BYTES, MyogenWarning
 
 DOCS = "docs/data-formats.md"
-_INT = re.compile(r"\s*[+-]?\d{1,18}\s*\Z")
+
+BLOCK_BYTES = 4 << 20  # bytes parsed at a time
+
+_INT = re.compile(r"\s*[+-]?\d+\s*\Z", re.ASCII)
+_WHITESPACE = np.zeros(256, dtype=bool)
+_WHITESPACE[[9, 10, 11, 12, 13, 32]] = True
+_NUMERIC = np.zeros(256, dtype=bool)  # bytes numpy's integer parser may see
+_NUMERIC[[ord(c) for c in "0123456789+-, \t\r\n"]] = True
+_I32 = np.iinfo(np.int32)
 
 
 def bad_line_limit(n_lines: int) -> int:
@@ -32,171 +44,350 @@ def bad_line_limit(n_lines: int) -> int:
     return max(5, int(n_lines * 0.001))
 
 
-@dataclass
-class Lines:
-    """The non-blank lines of a text file and their 1-based line numbers."""
-
-    path: Path
-    text: list[str]
-    numbers: np.ndarray
-    _counts: np.ndarray | None = None
-
-    def field_counts(self) -> np.ndarray:
-        """Comma-separated fields per line (vectorised, cached)."""
-        if self._counts is None:
-            data = np.frombuffer("\n".join(self.text).encode("utf-8", errors="replace"), dtype=np.uint8)
-            commas = np.concatenate(([0], np.cumsum(data == ord(","))))
-            ends = np.concatenate(([0], np.flatnonzero(data == ord("\n")), [len(data)]))
-            self._counts = np.diff(commas[ends]) + 1 if self.text else np.zeros(0, dtype=np.int64)
-        return self._counts
-
-    def tail(self, start: int) -> "Lines":
-        return Lines(self.path, self.text[start:], self.numbers[start:])
-
-
-def read_lines(path: Path) -> Lines:
-    """Non-blank lines of ``path`` with their line numbers."""
+def open_text(path: Path):
+    """``path`` opened for binary reading, refused first if it is too large to be a recording."""
     try:
-        raw = path.read_bytes()
+        size = os.stat(path).st_size
+        if size > MAX_TEXT_BYTES:
+            raise DataError(
+                f"{path}: {size} bytes is more than the {MAX_TEXT_BYTES >> 30} GiB a text "
+                f"recording may have (see {DOCS})"
+            )
+        return open(path, "rb")
     except OSError as exc:
         raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-    text = raw.decode("utf-8-sig", errors="replace").splitlines()
-    if "" in text:
-        numbers = [i for i, line in enumerate(text, start=1) if line]
-        text = [line for line in text if line]
-        return Lines(path, text, np.asarray(numbers, dtype=np.int64))
-    return Lines(path, text, np.arange(1, len(text) + 1, dtype=np.int64))
 
 
-def _fast_ints(lines: Lines, nfields: int) -> np.ndarray | None:
-    """All lines as one int64 array, or None if anything is irregular."""
-    n = len(lines.text)
-    counts = lines.field_counts()
-    if n == 0 or counts.min() != nfields or counts.max() != nfields:
+def _line_too_long(path: Path, line: int) -> DataError:
+    return DataError(
+        f"{path}, line {line}: a line longer than {MAX_LINE_BYTES >> 10} KiB; this is not a "
+        "text recording (or a newline is missing)"
+    )
+
+
+def read_head_line(fh, path: Path, line: int) -> bytes | None:
+    """One line (without its end) from ``fh``, None at the end of the file; bounded length."""
+    raw = fh.readline(MAX_LINE_BYTES + 1)
+    if not raw:
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", DeprecationWarning)
+    if len(raw) > MAX_LINE_BYTES and not raw.endswith(b"\n"):
+        raise _line_too_long(path, line)
+    if line == 1 and raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    return raw.rstrip(b"\r\n")
+
+
+def _blocks(fh, path: Path, first_line: int):
+    """(bytes of whole lines, number of their first line) until the end of ``fh``."""
+    carry = b""
+    line = first_line
+    at_start = fh.tell() == 0
+    while True:
         try:
-            values = np.fromstring(",".join(lines.text), dtype=np.int64, sep=",")
-        except (ValueError, DeprecationWarning):
-            return None
-    if values.size != n * nfields:
-        return None
-    return values.reshape(n, nfields)
+            chunk = fh.read(BLOCK_BYTES)
+        except OSError as exc:
+            raise DataError(f"{path}: cannot read ({exc.strerror or exc})") from exc
+        if at_start:
+            if chunk.startswith(b"\xef\xbb\xbf"):
+                chunk = chunk[3:]
+            at_start = False
+        if not chunk:
+            break
+        data = carry + chunk
+        cut = data.rfind(b"\n")
+        if cut < 0:
+            carry = data
+            if len(carry) > MAX_LINE_BYTES:
+                raise _line_too_long(path, line)
+            continue
+        block, carry = data[: cut + 1], data[cut + 1 :]
+        yield block, line
+        line += block.count(b"\n")
+    if carry:
+        if len(carry) > MAX_LINE_BYTES:
+            raise _line_too_long(path, line)
+        yield carry, line
 
 
-def _field_problem(fields: list[str], nfields: int, str_cols: frozenset[int]) -> str | None:
+@dataclass
+class Table:
+    """The parsed data lines of one file.
+
+    ``ints`` holds the integer fields (the text column removed) as int32,
+    saturated; ``numbers`` the 1-based line number of each row; ``tokens``
+    the index into ``token_text`` of each row's text field (when there is one).
+    """
+
+    path: Path
+    ints: np.ndarray
+    numbers: np.ndarray
+    tokens: np.ndarray | None = None
+    token_text: list[str] = field(default_factory=list)
+    token_line: list[int] = field(default_factory=list)  # line of each token's first appearance
+
+    def __len__(self) -> int:
+        return len(self.ints)
+
+    def field_text(self, row: int, column: int, str_col: int | None = None) -> str:
+        """The text of integer column ``column`` of ``row`` as written in the file."""
+        text = line_text(self.path, int(self.numbers[row]))
+        fields = text.split(",")
+        j = column if str_col is None or column < str_col else column + 1
+        return fields[j].strip() if j < len(fields) else "?"
+
+
+def line_text(path: Path, number: int) -> str:
+    """Line ``number`` (1-based) of ``path``, for an error message."""
+    with open_text(path) as fh:
+        for block, first in _blocks(fh, path, 1):
+            lines = block.split(b"\n")
+            if number < first + len(lines):
+                return lines[number - first].decode("utf-8", errors="replace").strip()
+    return ""
+
+
+@dataclass
+class _Scan:
+    """What the blocks of one file add up to, besides the rows."""
+
+    n_lines: int = 0
+    bad_count: int = 0
+    first_bad: tuple[int, str] | None = None
+    count_lines: dict[int, int] = field(default_factory=dict)  # fields per line -> first line
+    count_freq: dict[int, int] = field(default_factory=dict)  # fields per line -> how many lines
+
+    def bad(self, number: int, reason: str) -> None:
+        self.bad_count += 1
+        if self.first_bad is None:
+            self.first_bad = (number, reason)
+
+
+def _field_problem(fields: list[str], nfields: int, str_col: int | None) -> str | None:
     if len(fields) != nfields:
         return f"{len(fields)} fields, expected {nfields}"
     for j, f in enumerate(fields):
-        if j in str_cols:
-            if not f.strip():
-                return f"field {j + 1} is empty"
-        elif not _INT.match(f):
-            if not f.strip():
-                return f"field {j + 1} is empty"
+        if not f.strip():
+            return f"field {j + 1} is empty"
+        if j != str_col and not _INT.match(f):
             return f"field {j + 1} is not an integer: {f.strip()[:20]!r}"
     return None
 
 
-def check_field_count(lines: Lines, nfields: int, what: str) -> None:
+def _slow_block(lines: list[bytes], numbers: np.ndarray, nfields: int, str_col: int | None, scan: _Scan):
+    rows, nums, texts = [], [], []
+    for raw, num in zip(lines, numbers.tolist()):
+        line = raw.decode("utf-8", errors="replace")
+        fields = line.split(",")
+        problem = _field_problem(fields, nfields, str_col)
+        if problem is not None:
+            scan.bad(num, problem)
+            continue
+        rows.append([max(_I32.min, min(_I32.max, int(f))) for j, f in enumerate(fields) if j != str_col])
+        if str_col is not None:
+            texts.append(fields[str_col].strip())
+        nums.append(num)
+    k = nfields - (str_col is not None)
+    return np.array(rows, dtype=np.int32).reshape(len(rows), k), np.asarray(nums, dtype=np.int32), texts
+
+
+def _fast_block(arr, starts, ends, nfields: int, str_col: int | None):
+    """Rows (int32) and text fields of a block whose lines are all well-formed, else None."""
+    m = len(starts)
+    buf = arr.copy()
+    texts = None
+    if str_col is not None:
+        commas = np.flatnonzero(arr == ord(",")).reshape(m, nfields - 1)
+        lo = commas[:, str_col - 1] + 1
+        hi = commas[:, str_col]
+        width = int((hi - lo).max())
+        if width == 0 or width * m > 4 * arr.size:
+            return None
+        offsets = np.arange(width)
+        idx = lo[:, None] + offsets
+        inside = offsets < (hi - lo)[:, None]
+        raw = np.where(inside, arr[np.minimum(idx, arr.size - 1)], 0).astype(np.uint8)
+        texts = raw.view(f"S{width}").reshape(m)
+        # blank out the text field and the comma after it: numpy then sees only integers
+        cover = np.zeros(arr.size + 1, dtype=np.int32)
+        np.add.at(cover, lo, 1)
+        np.add.at(cover, hi + 1, -1)
+        buf[np.cumsum(cover[:-1]) > 0] = ord(" ")
+    if not _NUMERIC[buf].all():
+        return None
+    buf[buf == ord("\r")] = ord(" ")
+    buf[buf == ord("\n")] = ord(",")
+    last = int(ends[-1])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        try:
+            values = np.fromstring(buf[:last].tobytes(), dtype=np.int64, sep=",")
+        except (ValueError, DeprecationWarning):
+            return None
+    k = nfields - (str_col is not None)
+    if values.size != m * k:
+        return None
+    ints = np.clip(values, _I32.min, _I32.max).astype(np.int32).reshape(m, k)
+    if texts is None:
+        return ints, None
+    uniq, inverse = np.unique(texts, return_inverse=True)
+    words = [u.decode("utf-8", errors="replace").strip() for u in uniq.tolist()]
+    if not all(words):
+        return None
+    return ints, (words, inverse.reshape(-1))
+
+
+def read_table(
+    path: Path,
+    nfields: int,
+    what: str,
+    *,
+    str_col: int | None = None,
+    fh=None,
+    first_line: int = 1,
+    max_rows: int = MAX_FRAMES,
+) -> Table:
+    """Parse the data lines of ``path`` (or of the open ``fh``, from ``first_line`` on).
+
+    Every line must have ``nfields`` comma-separated integers (one of them,
+    ``str_col``, free text). Applies the bad-line rule; raises if most lines
+    have another field count (``what`` names the expected fields), or if the
+    file has more than ``max_rows`` rows.
+    """
+    own = fh is None
+    if own:
+        fh = open_text(path)
+    scan = _Scan()
+    ints, nums, toks = [], [], []
+    token_ids: dict[str, int] = {}
+    token_text: list[str] = []
+    token_line: list[int] = []
+    n_rows = 0
+    try:
+        for block, first in _blocks(fh, path, first_line):
+            arr = np.frombuffer(block, dtype=np.uint8)
+            nl = np.flatnonzero(arr == ord("\n"))
+            starts = np.concatenate(([0], nl + 1))
+            ends = np.concatenate((nl, [arr.size]))
+            numbers = np.arange(first, first + len(starts), dtype=np.int64)
+            content = np.concatenate(([0], np.cumsum(~_WHITESPACE[arr])))
+            keep = content[ends] > content[starts]  # non-blank lines
+            commas = np.concatenate(([0], np.cumsum(arr == ord(","))))
+            counts = (commas[ends] - commas[starts] + 1)[keep]
+            lengths = np.diff(np.concatenate((starts, [arr.size])))  # with the newline
+            starts, ends, numbers = starts[keep], ends[keep], numbers[keep]
+            if not len(starts):
+                continue
+            scan.n_lines += len(starts)
+            vals, first_at = np.unique(counts, return_index=True)
+            for c, at, freq in zip(vals.tolist(), first_at.tolist(), np.bincount(np.searchsorted(vals, counts))):
+                scan.count_lines.setdefault(c, int(numbers[at]))
+                scan.count_freq[c] = scan.count_freq.get(c, 0) + int(freq)
+
+            parsed = None
+            if counts.min() == counts.max() == nfields:
+                work = arr
+                if not keep.all():  # blank lines become spaces, which numpy's parser skips
+                    work = arr.copy()
+                    work[np.repeat(~keep, lengths)] = ord(" ")
+                parsed = _fast_block(work, starts, ends, nfields, str_col)
+            if parsed is not None:
+                block_ints, text = parsed
+                if text is not None:
+                    words, inverse = text
+                    local = np.empty(len(words), dtype=np.int32)
+                    firsts = np.full(len(words), len(inverse))
+                    np.minimum.at(firsts, inverse, np.arange(len(inverse)))
+                    for w, word in enumerate(words):
+                        local[w] = _token_id(word, int(numbers[firsts[w]]), token_ids, token_text, token_line)
+                    toks.append(local[inverse])
+                row_numbers = numbers.astype(np.int32)
+            else:
+                lines = [block[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
+                block_ints, row_numbers, texts = _slow_block(lines, numbers, nfields, str_col, scan)
+                if str_col is not None:
+                    toks.append(
+                        np.array(
+                            [_token_id(t, int(n), token_ids, token_text, token_line) for t, n in zip(texts, row_numbers.tolist())],
+                            dtype=np.int32,
+                        )
+                    )
+            n_rows += len(block_ints)
+            if n_rows > max_rows:
+                raise DataError(
+                    f"{path}: more than {max_rows} frames, the most myogen reads from one "
+                    f"recording (see {DOCS})"
+                )
+            ints.append(block_ints)
+            nums.append(row_numbers)
+    finally:
+        if own:
+            fh.close()
+
+    _check_field_count(path, scan, nfields, what)
+    _apply_bad_line_rule(path, scan)
+    k = nfields - (str_col is not None)
+    table = Table(
+        path=path,
+        ints=np.concatenate(ints) if ints else np.zeros((0, k), dtype=np.int32),
+        numbers=np.concatenate(nums) if nums else np.zeros(0, dtype=np.int32),
+    )
+    if str_col is not None:
+        table.tokens = np.concatenate(toks) if toks else np.zeros(0, dtype=np.int32)
+        table.token_text = token_text
+        table.token_line = token_line
+    if not len(table):
+        raise DataError(f"{path}: no data lines")
+    return table
+
+
+def _token_id(word: str, line: int, ids: dict[str, int], text: list[str], lines: list[int]) -> int:
+    got = ids.get(word)
+    if got is None:
+        got = ids[word] = len(text)
+        text.append(word)
+        lines.append(line)
+    return got
+
+
+def _check_field_count(path: Path, scan: _Scan, nfields: int, what: str) -> None:
     """Raise if most lines have another number of fields than ``nfields``.
 
     That is a file with the wrong number of channels (or columns), not a
-    few malformed lines. ``what`` describes the expected fields.
+    few malformed lines.
     """
-    counts = lines.field_counts()
-    if counts.size == 0 or (counts.min() == counts.max() == nfields):
+    if not scan.count_freq:
         return
-    values, freq = np.unique(counts, return_counts=True)
-    modal = int(values[np.argmax(freq)])
+    modal = max(scan.count_freq, key=lambda c: (scan.count_freq[c], -scan.count_lines[c]))
     if modal != nfields:
-        first = int(lines.numbers[int(np.argmax(counts == modal))])
         raise DataError(
-            f"{lines.path}, line {first}: {modal} comma-separated fields per line, expected "
-            f"{nfields} ({what}); myogen supports only 8-channel Myo data"
+            f"{path}, line {scan.count_lines[modal]}: {modal} comma-separated fields per line, "
+            f"expected {nfields} ({what}); myogen supports only 8-channel Myo data"
         )
 
 
-def _drop_bad(lines: Lines, bad: list[tuple[int, str]]) -> None:
+def _apply_bad_line_rule(path: Path, scan: _Scan) -> None:
     """Warn about a tolerable number of bad lines, raise on more."""
-    if not bad:
+    if not scan.bad_count:
         return
-    n = len(lines.text)
-    first_line, reason = bad[0]
+    n = scan.n_lines
+    first_line, reason = scan.first_bad
     limit = bad_line_limit(n)
-    if len(bad) > limit:
+    if scan.bad_count > limit:
         raise DataError(
-            f"{lines.path}, line {first_line}: malformed line ({reason}); "
-            f"{len(bad)} of {n} lines are malformed, more than the {limit} that are "
+            f"{path}, line {first_line}: malformed line ({reason}); "
+            f"{scan.bad_count} of {n} lines are malformed, more than the {limit} that are "
             f"skipped (see {DOCS})"
         )
     warnings.warn(
-        f"{lines.path}: skipped {len(bad)} malformed line(s) of {n} "
+        f"{path}: skipped {scan.bad_count} malformed line(s) of {n} "
         f"(first: line {first_line}: {reason})",
         MyogenWarning,
         stacklevel=4,
     )
 
 
-def parse_ints(lines: Lines, nfields: int) -> tuple[np.ndarray, np.ndarray]:
-    """Parse lines of ``nfields`` integers: (values (n, nfields), line numbers)."""
-    values = _fast_ints(lines, nfields)
-    if values is not None:
-        return values, lines.numbers
-    rows, nums, bad = [], [], []
-    no_str: frozenset[int] = frozenset()
-    for line, num in zip(lines.text, lines.numbers.tolist()):
-        if not line.strip():
-            continue
-        fields = line.split(",")
-        problem = _field_problem(fields, nfields, no_str)
-        if problem is None:
-            rows.append([int(f) for f in fields])
-            nums.append(num)
-        else:
-            bad.append((num, problem))
-    _drop_bad(lines, bad)
-    out = np.array(rows, dtype=np.int64).reshape(len(rows), nfields)
-    return out, np.asarray(nums, dtype=np.int64)
-
-
-def parse_with_strings(lines: Lines, nfields: int, str_col: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Like :func:`parse_ints` with one text column ``str_col``.
-
-    Returns (int values (n, nfields - 1) without that column, the text
-    column (n,) stripped, line numbers).
-    """
-    int_cols = [j for j in range(nfields) if j != str_col]
-    # fast path: pull the text column out of every line, parse the rest at once
-    counts = lines.field_counts()
-    if counts.size and counts.min() == counts.max() == nfields:
-        split = [line.split(",") for line in lines.text]
-        labels = [fields[str_col].strip() for fields in split]
-        rest = Lines(lines.path, [",".join(fields[j] for j in int_cols) for fields in split], lines.numbers)
-        values = _fast_ints(rest, nfields - 1)
-        if values is not None and all(labels):
-            return values, np.array(labels, dtype=str), lines.numbers
-    rows, texts, nums, bad = [], [], [], []
-    str_cols = frozenset([str_col])
-    for line, num in zip(lines.text, lines.numbers.tolist()):
-        if not line.strip():
-            continue
-        fields = line.split(",")
-        problem = _field_problem(fields, nfields, str_cols)
-        if problem is None:
-            rows.append([int(fields[j]) for j in int_cols])
-            texts.append(fields[str_col].strip())
-            nums.append(num)
-        else:
-            bad.append((num, problem))
-    _drop_bad(lines, bad)
-    out = np.array(rows, dtype=np.int64).reshape(len(rows), nfields - 1)
-    return out, np.array(texts, dtype=str), np.asarray(nums, dtype=np.int64)
-
-
-def check_int8(path: Path, emg: np.ndarray, numbers: np.ndarray, unit: str = "line") -> None:
-    """Raise naming the first line (or frame) with a value outside -128..127."""
+def check_int8(table: Table, emg: np.ndarray, str_col: int | None = None) -> None:
+    """Raise naming the first line with a value outside -128..127, quoting it as written."""
     if emg.size == 0:
         return
     outside = (emg < INT8_MIN) | (emg > INT8_MAX)
@@ -205,11 +396,6 @@ def check_int8(path: Path, emg: np.ndarray, numbers: np.ndarray, unit: str = "li
     row = int(np.flatnonzero(outside.any(axis=1))[0])
     col = int(np.flatnonzero(outside[row])[0])
     raise DataError(
-        f"{path}, {unit} {int(numbers[row])}: value {int(emg[row, col])} (channel {col}) is outside "
-        f"the int8 range {INT8_MIN}..{INT8_MAX}; myogen expects raw Myo samples"
+        f"{table.path}, line {int(table.numbers[row])}: value {table.field_text(row, col, str_col)} "
+        f"(channel {col}) is outside the int8 range {INT8_MIN}..{INT8_MAX}; myogen expects raw Myo samples"
     )
-
-
-def require_rows(lines: Lines, n_rows: int) -> None:
-    if n_rows == 0:
-        raise DataError(f"{lines.path}: no data lines")

@@ -21,99 +21,128 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from . import is_selected
 from ..gestures import canonical_name
-from ..recording import MYO_SAMPLE_RATE, Recording
-from ._text import Lines, check_int8, parse_with_strings, read_lines, require_rows
+from ..recording import MYO_SAMPLE_RATE, Recording, check_sample_rate
+from ._text import Table, check_int8, open_text, read_head_line, read_table
 
-_RATE = re.compile(r"#\s*sample[_ ]rate\s*[:=]\s*([0-9.eE+-]+)\s*(?:hz)?\s*\Z", re.IGNORECASE)
-_NUMBER = re.compile(r"[+-]?\d+\Z")
+_RATE = re.compile(r"#\s*sample[_ ]rate\s*[:=]\s*(\S+?)\s*(?:hz)?\s*\Z", re.IGNORECASE)
+_NUMBER = re.compile(r"[+-]?\d+\Z", re.ASCII)
 
 
 def _expected_header(n: int) -> str:
     return ",".join([f"c{i}" for i in range(n)] + ["label", "repetition"])
 
 
-def _read_header(lines: Lines) -> tuple[float, int, int]:
-    """(sample rate, channel count, index of the first data line)."""
-    path = lines.path
+def _read_header(fh, path: Path, channels: int | None) -> tuple[float, int, int]:
+    """(sample rate, channel count, number of the first data line); ``fh`` is left there."""
     rate = MYO_SAMPLE_RATE
-    k = 0
-    while k < len(lines.text) and lines.text[k].lstrip().startswith("#"):
-        m = _RATE.match(lines.text[k].strip())
+    number = 0
+    while True:
+        number += 1
+        raw = read_head_line(fh, path, number)
+        if raw is None:
+            if number == 1:
+                raise DataError(f"{path}: the file is empty (expected a header {_expected_header(8)})")
+            raise DataError(f"{path}: no header line (expected {_expected_header(8)})")
+        line = raw.decode("utf-8", errors="replace").strip()
+        if not line:
+            continue
+        if not line.startswith("#"):
+            break
+        m = _RATE.match(line)
         if m:
-            try:
-                rate = float(m.group(1))
-            except ValueError:
-                rate = float("nan")
-            if not (rate > 0 and np.isfinite(rate)):
-                raise DataError(f"{path}, line {lines.numbers[k]}: sample rate must be a positive number of Hz")
-        k += 1
-    if k >= len(lines.text):
-        raise DataError(f"{path}: no header line (expected {_expected_header(8)})")
-    fields = [f.strip() for f in lines.text[k].split(",")]
+            rate = check_sample_rate(m.group(1), f"{path}, line {number}")
+    fields = [f.strip() for f in line.split(",")]
     n = len(fields) - 2
     if n < 1 or fields != _expected_header(n).split(","):
-        got = lines.text[k].strip()
         hint = ""
         if re.match(r"R_\d+_C_\d+\.csv\Z", path.name):
             hint = " (this looks like a LibEMG file: pass its folder)"
         raise DataError(
-            f"{path}, line {lines.numbers[k]}: header must be exactly c0,c1,...,c<n-1>,label,repetition "
-            f"(for the Myo: {_expected_header(8)}), got {got[:80]!r}{hint}"
+            f"{path}, line {number}: header must be exactly c0,c1,...,c<n-1>,label,repetition "
+            f"(for the Myo: {_expected_header(8)}), got {line[:80]!r}{hint}"
         )
-    return rate, n, k + 1
+    if channels is not None and n != channels:
+        raise DataError(
+            f"{path}, line {number}: the header names {n} EMG channel(s) (c0..c{n - 1}), "
+            f"expected {channels}; myogen supports only {channels}-channel Myo data"
+        )
+    return rate, n, number + 1
 
 
-def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
-    """Load one CSV file."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: not a file")
-    lines = read_lines(path)
-    if not lines.text:
-        raise DataError(f"{path}: the file is empty (expected a header {_expected_header(8)})")
-    rate, n_ch, start = _read_header(lines)
-    body = lines.tail(start)
-    values, label_text, numbers = parse_with_strings(body, n_ch + 2, str_col=n_ch)
-    require_rows(body, len(values))
-    emg = values[:, :n_ch]
-    reps = values[:, n_ch]
-    check_int8(path, emg, numbers)
-    if (reps < 0).any():
-        row = int(np.flatnonzero(reps < 0)[0])
-        raise DataError(f"{path}, line {int(numbers[row])}: repetition must be >= 0, got {int(reps[row])}")
-
-    uniq, first, inverse = np.unique(label_text, return_index=True, return_inverse=True)
-    names = []
-    for token, row in zip(uniq.tolist(), first.tolist()):
-        where = f"{path}, line {int(numbers[row])}"
+def _gesture_names(table: Table, class_names: tuple[str, ...] | None, select: tuple[str, ...] | None) -> list[str | None]:
+    """Gesture name of each label token (None: not selected), checked."""
+    names: list[str | None] = []
+    for token, line in zip(table.token_text, table.token_line):
+        where = f"{table.path}, line {line}"
         if _NUMBER.match(token):
+            cls = int(token)
             if class_names is None:
                 raise DataError(
                     f"{where}: label {token} is a class number; pass --gestures with the "
                     "class names in class-index order (or write gesture names in the file)"
                 )
-            cls = int(token)
             if not 0 <= cls < len(class_names):
+                if select is not None:  # a class --gestures does not name was not asked for
+                    names.append(None)
+                    continue
                 raise DataError(
-                    f"{where}: label {cls} has no name: --gestures lists {len(class_names)} "
+                    f"{where}: label {token} has no name: --gestures lists {len(class_names)} "
                     f"name(s) ({', '.join(class_names)}), in class-index order from 0"
                 )
-            names.append(canonical_name(class_names[cls]))
+            name = canonical_name(class_names[cls])
         else:
-            names.append(canonical_name(token))
+            if select is not None and not is_selected(token, select):
+                names.append(None)
+                continue
+            name = canonical_name(token)
+        names.append(name if select is None or name in select else None)
+    return names
+
+
+def load(
+    path: Path,
+    class_names: tuple[str, ...] | None = None,
+    *,
+    select: tuple[str, ...] | None = None,
+    channels: int | None = None,
+) -> Recording:
+    """Load one CSV file (only the rows of ``select``'s gestures, when given)."""
+    path = Path(path)
+    if not path.is_file():
+        raise DataError(f"{path}: not a file")
+    with open_text(path) as fh:
+        rate, n_ch, first = _read_header(fh, path, channels)
+        table = read_table(
+            path, n_ch + 2, f"{n_ch} channels, label and repetition", str_col=n_ch, fh=fh, first_line=first
+        )
+    names = _gesture_names(table, class_names, select)
     # gesture order: class-name order when given, then first appearance
+    present = [n for n in dict.fromkeys(n for _, n in sorted(zip(table.token_line, names)) if n is not None)]
     order = sorted(
-        set(names),
-        key=lambda g: (
-            class_names.index(g) if class_names and g in class_names else len(class_names or ()),
-            min(int(first[i]) for i, name in enumerate(names) if name == g),
-        ),
+        present,
+        key=lambda g: class_names.index(g) if class_names and g in class_names else len(class_names or ()),
     )
-    token_to_label = np.array([order.index(name) for name in names], dtype=np.int64)
+    token_to_label = np.array([-1 if n is None else order.index(n) for n in names], dtype=np.int64)
+    labels = token_to_label[table.tokens]
+    if select is not None and (labels < 0).any():
+        keep = labels >= 0
+        table = Table(table.path, table.ints[keep], table.numbers[keep])
+        labels = labels[keep]
+    emg = table.ints[:, :n_ch]
+    reps = table.ints[:, n_ch]
+    check_int8(table, emg, str_col=n_ch)
+    bad_rep = (reps < 0) | (reps == np.iinfo(np.int32).max)
+    if bad_rep.any():
+        row = int(np.flatnonzero(bad_rep)[0])
+        raise DataError(
+            f"{path}, line {int(table.numbers[row])}: repetition must be an integer from 0 to "
+            f"{np.iinfo(np.int32).max - 1}, got {table.field_text(row, n_ch, str_col=n_ch)}"
+        )
     return Recording(
         emg=emg.astype(np.int16),
-        labels=token_to_label[inverse.reshape(-1)],
+        labels=labels,
         repetitions=reps.astype(np.int64),
         segments=np.zeros(len(emg), dtype=np.int64),
         sample_rate=rate,

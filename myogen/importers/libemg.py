@@ -13,12 +13,14 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 
 from ..errors import DataError
 from ..gestures import canonical_name
 from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
-from ._text import check_field_count, check_int8, parse_ints, read_lines, require_rows
+from . import is_selected
+from ._text import check_int8, read_table
 
 _FILE = re.compile(r"R_(\d+)_C_(\d+)\.csv\Z")
 
@@ -44,17 +46,31 @@ def read_metadata(folder: Path) -> dict[str, str]:
     return names
 
 
-def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
-    """Load one LibEMG folder."""
+def load(
+    path: Path,
+    class_names: tuple[str, ...] | None = None,
+    *,
+    select: tuple[str, ...] | None = None,
+    channels: int | None = None,
+) -> Recording:
+    """Load one LibEMG folder; with ``select``, only the files of those gestures are read.
+
+    The 8 channels are fixed by the layout.
+    """
     path = Path(path)
     if not path.is_dir():
         raise DataError(f"{path}: the LibEMG layout is a folder of R_<rep>_C_<class>.csv files")
     files = [(rep, cls, p) for (rep, cls), p in matching_files(path, _FILE, "R_<rep>_C_<class>.csv", "LibEMG")]
     meta = read_metadata(path)
 
-    def name_of(cls: int, file: Path) -> str:
+    def name_of(cls: int, file: Path) -> str | None:
+        """The file's gesture, None if it is not selected."""
         if file.name in meta:
+            if not is_selected(meta[file.name], select):
+                return None
             return canonical_name(meta[file.name])
+        if select is not None and (class_names is None or cls >= len(class_names)):
+            return None  # a class no name is given for was not asked for
         if class_names is None:
             where = "has no entry for it" if meta else "is missing"
             raise DataError(
@@ -66,19 +82,19 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
                 f"{file}: class {cls} has no name: --gestures lists {len(class_names)} "
                 f"name(s) ({', '.join(class_names)}), in class-index order from 0"
             )
-        return canonical_name(class_names[cls])
+        name = canonical_name(class_names[cls])
+        return name if is_selected(name, select) else None
 
-    names = [name_of(cls, file) for _, cls, file in files]
+    named = [(f, name_of(f[1], f[2])) for f in files]
+    files = [f for f, name in named if name is not None]
+    names = [name for _, name in named if name is not None]
     gestures: list[str] = []
     for (_, cls, _), name in sorted(zip(files, names), key=lambda t: t[0][1]):
         if name not in gestures:
             gestures.append(name)
     parts = []
     for (rep, _, file), name in zip(files, names):
-        lines = read_lines(file)
-        check_field_count(lines, MYO_CHANNELS, f"{MYO_CHANNELS} channels")
-        values, numbers = parse_ints(lines, MYO_CHANNELS)
-        require_rows(lines, len(values))
-        check_int8(file, values, numbers)
-        parts.append((values, gestures.index(name), rep))
+        table = read_table(file, MYO_CHANNELS, f"{MYO_CHANNELS} channels")
+        check_int8(table, table.ints)
+        parts.append((table.ints.astype(np.int16), gestures.index(name), rep))
     return stack_segments(parts, tuple(gestures), path)

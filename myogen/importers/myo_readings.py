@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import DataError
 from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
-from ._text import check_field_count, check_int8, parse_ints, read_lines, require_rows
+from ._text import check_int8, read_table
 
 LABELS = (
     "rest",
@@ -38,9 +38,15 @@ _FILE = re.compile(r"(\d+)\.txt\Z")
 _FIELDS = MYO_CHANNELS + 1
 
 
-def session_files(folder: Path) -> list[tuple[int, Path]]:
-    """(label, path) of the ``<label>.txt`` files in ``folder``, by label."""
+def session_files(folder: Path, select: tuple[str, ...] | None = None) -> list[tuple[int, Path]]:
+    """(label, path) of the ``<label>.txt`` files in ``folder``, by label.
+
+    A file with an unknown label is an error, unless a gesture selection is
+    given (that file cannot be of a selected gesture).
+    """
     found = [(label, p) for (label,), p in matching_files(folder, _FILE, "<label>.txt", "myo-readings")]
+    if select is not None:
+        return [(label, p) for label, p in found if label < len(LABELS)]
     for label, p in found:
         if label >= len(LABELS):
             raise DataError(
@@ -51,22 +57,19 @@ def session_files(folder: Path) -> list[tuple[int, Path]]:
 
 def read_file(path: Path, label: int) -> tuple[np.ndarray, np.ndarray]:
     """(emg (n, 8), labels (n,)) of one file, checked."""
-    lines = read_lines(path)
-    check_field_count(lines, _FIELDS, f"{MYO_CHANNELS} channels and the label")
-    values, numbers = parse_ints(lines, _FIELDS)
-    require_rows(lines, len(values))
-    emg = values[:, :MYO_CHANNELS]
-    check_int8(path, emg, numbers)
-    labels = values[:, MYO_CHANNELS]
+    table = read_table(path, _FIELDS, f"{MYO_CHANNELS} channels and the label")
+    emg = table.ints[:, :MYO_CHANNELS]
+    check_int8(table, emg)
+    labels = table.ints[:, MYO_CHANNELS]
     foreign = (labels != 0) & (labels != label)
     if foreign.any():
         row = int(np.flatnonzero(foreign)[0])
         allowed = "0 (rest)" if label == 0 else f"0 (rest) or {label} ({LABELS[label]})"
         raise DataError(
-            f"{path}, line {int(numbers[row])}: label {int(labels[row])} does not belong in this "
-            f"file (its labels must be {allowed})"
+            f"{path}, line {int(table.numbers[row])}: label {table.field_text(row, MYO_CHANNELS)} does not "
+            f"belong in this file (its labels must be {allowed})"
         )
-    return emg, labels
+    return emg.astype(np.int16), labels.astype(np.int64)
 
 
 def gesture_repetitions(labels: np.ndarray, label: int) -> np.ndarray:
@@ -86,15 +89,22 @@ def load(
     class_names: tuple[str, ...] | None = None,
     *,
     only: tuple[int, ...] | None = None,
+    select: tuple[str, ...] | None = None,
+    channels: int | None = None,
 ) -> Recording:
     """Load one session folder. ``class_names`` is ignored (labels are fixed).
 
-    ``only`` restricts the import to those ``<label>.txt`` files.
+    ``only`` restricts the import to those ``<label>.txt`` files; ``select``
+    (gesture names) to the files of those gestures (``0.txt`` for rest): the
+    others are not read, so a broken file of an unselected gesture does not
+    matter. The 8 channels are fixed by the layout.
     """
     path = Path(path)
     if not path.is_dir():
         raise DataError(f"{path}: a myo-readings session is a folder of <label>.txt files")
-    files = session_files(path)
+    files = session_files(path, select)
+    if select is not None:
+        files = [(label, p) for label, p in files if LABELS[label] in select]
     if only is not None:
         missing = sorted(set(only) - {label for label, _ in files})
         if missing:
