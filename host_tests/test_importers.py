@@ -560,3 +560,208 @@ def test_errors_are_myogen_errors() -> None:
     assert issubclass(DataError, MyogenError)
     assert issubclass(MyogenWarning, UserWarning)
     assert myo_readings.LABELS == MYO_GESTURES
+
+
+# -- only what was asked for is read (issue 6, item 14) ------------------------------------
+def test_myo_selection_skips_a_mislabelled_unselected_file(tmp_path: Path) -> None:
+    folder = _myo_session(tmp_path, labels=(0, 1, 7))
+    _write_myo_file(folder / "6.txt", 3)  # supination's file labelled as radial deviation
+    with pytest.raises(DataError, match=r"6\.txt, line \d+: label 3 does not belong"):
+        load_sources([folder])
+    rec = load_sources([folder], select=("rest", "flexion", "fist"))
+    assert set(rec.gestures) == {"rest", "flexion", "fist"}
+    assert rec.n_frames == 3000
+
+
+def test_myo_selection_does_not_read_unselected_files(tmp_path: Path) -> None:
+    folder = _myo_session(tmp_path, labels=(0, 1))
+    (folder / "5.txt").write_bytes(b"\xff\xfe garbage\n" * 100)
+    (folder / "9.txt").write_text("not a myo-readings label\n")
+    rec = load_sources([folder], select=("rest", "flexion"))
+    assert rec.gestures == ("rest", "flexion")
+
+
+def test_csv_selection_ignores_rows_of_other_gestures(tmp_path: Path) -> None:
+    rows = [_row([i % 3] * 8, "rest" if i % 2 else "fist", i // 4) for i in range(8)]
+    rows.append(_row([300] * 8, "hand_open", 0))  # out of range, but not selected
+    rows.append(_row([1] * 8, "7", 0))  # a class number --gestures does not name
+    path = _write_csv(tmp_path / "rec.csv", rows)
+    with pytest.raises(DataError, match=r"rec\.csv, line 11: label 7 has no name"):
+        load_sources([path], class_names=("rest", "fist"))
+    with pytest.raises(DataError, match=r"rec\.csv, line 10: value 300"):
+        load_sources([path], class_names=tuple(f"g{i}" for i in range(8)))
+    rec = load_sources([path], class_names=("rest", "fist"), select=("rest", "fist"))
+    assert rec.gestures == ("rest", "fist") and rec.n_frames == 8
+
+
+def test_libemg_selection_skips_unselected_classes(tmp_path: Path) -> None:
+    folder = tmp_path / "trial"
+    folder.mkdir()
+    for cls in range(2):
+        for rep in range(2):
+            (folder / f"R_{rep}_C_{cls}.csv").write_text("1,2,3,4,5,6,7,8\n" * 5)
+    (folder / "R_0_C_2.csv").write_text("1,2,3\n" * 5)  # broken, class 2 not asked for
+    with pytest.raises(DataError, match=r"R_0_C_2\.csv"):
+        load_sources([folder], class_names=("rest", "fist", "hand_open"))
+    rec = load_sources([folder], class_names=("rest", "fist"), select=("rest", "fist"))
+    assert rec.gestures == ("rest", "fist") and rec.n_frames == 20
+
+
+def test_cote_allard_selection_skips_unselected_files(tmp_path: Path) -> None:
+    folder = tmp_path / "training0"
+    folder.mkdir()
+    for i in (0, 5, 7, 12):  # rest and fist, two repetitions
+        np.ones((10, 8), dtype="<i2").tofile(folder / f"classe_{i}.dat")
+    (folder / "classe_1.dat").write_bytes(b"\x01\x02\x03")  # truncated, radial deviation
+    with pytest.raises(DataError, match=r"classe_1\.dat: 3 bytes"):
+        load_sources([folder])
+    rec = load_sources([folder], select=("rest", "fist"))
+    assert rec.gestures == ("rest", "fist") and rec.n_frames == 40
+
+
+def test_npz_selection_keeps_only_selected_frames(tmp_path: Path) -> None:
+    rec = Recording(
+        emg=np.arange(24, dtype=np.int16).reshape(6, 4) % 100, labels=np.array([0, 1, 2, 0, 1, 2]),
+        repetitions=np.array([0, 0, 0, 1, 1, 1]), segments=np.zeros(6, dtype=np.int64),
+        sample_rate=200.0, gestures=("rest", "fist", "hand_open"),
+    )
+    path = save_npz(rec, tmp_path / "r.npz")
+    got = load_sources([path], select=("hand_open", "rest"))
+    assert got.gestures == ("rest", "hand_open")
+    assert got.labels.tolist() == [0, 1, 0, 1]
+
+
+# -- bounded reading and limits (issue 6, item 8) ----------------------------------------
+def _big_csv(path: Path, n: int) -> Path:
+    rng = np.random.default_rng(0)
+    emg = rng.integers(-128, 128, (n, 8))
+    with path.open("w") as fh:
+        fh.write("c0,c1,c2,c3,c4,c5,c6,c7,label,repetition\n")
+        for k in range(0, n, 10000):
+            block = emg[k:k + 10000]
+            fh.write("".join(",".join(map(str, r)) + f",{'rest' if (k // 10000) % 2 else 'fist'},{k // 20000}\n"
+                             for r in block.tolist()))
+    return path
+
+
+def test_reading_memory_follows_the_content(tmp_path: Path, monkeypatch) -> None:
+    import tracemalloc
+
+    import myogen.importers._text as text
+
+    monkeypatch.setattr(text, "BLOCK_BYTES", 1 << 18)  # the per-block constant, small beside the file
+    path = _big_csv(tmp_path / "big.csv", 100_000)
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        rec = load_sources([path])
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert rec.n_frames == 100_000
+    # ~36 bytes of text per line; parsed rows plus the Recording ~84 bytes: no per-line Python objects
+    # (the reader before issue 6 peaked at ~40 times the file's size)
+    assert peak < 3.5 * size, (peak, size)
+
+
+def test_block_boundaries_do_not_change_the_result(tmp_path: Path, monkeypatch) -> None:
+    import myogen.importers._text as text
+
+    rows = [_row([(i * 7) % 200 - 100] * 8, ("rest", "fist")[i % 2], i // 10) for i in range(60)]
+    rows[17] = "1,2,3"  # one malformed line, skipped with a warning
+    rows.insert(30, "")
+    path = _write_csv(tmp_path / "r.csv", rows)
+    with pytest.warns(MyogenWarning, match=r"line 19"):
+        whole = load_sources([path])
+    monkeypatch.setattr(text, "BLOCK_BYTES", 37)
+    with pytest.warns(MyogenWarning, match=r"line 19"):
+        pieces = load_sources([path])
+    for name in ("emg", "labels", "repetitions"):
+        np.testing.assert_array_equal(getattr(whole, name), getattr(pieces, name))
+    assert whole.gestures == pieces.gestures
+
+
+def test_frame_limit_is_checked_while_reading(tmp_path: Path, monkeypatch) -> None:
+    import myogen.importers._text as text
+
+    path = _big_csv(tmp_path / "big.csv", 30_000)
+    monkeypatch.setattr(text, "BLOCK_BYTES", 1 << 16)
+    with pytest.raises(DataError, match=r"big\.csv: more than 10000 frames"):
+        text.read_table(path, 10, "x", str_col=8, max_rows=10_000)
+
+
+def test_sparse_dat_file_is_refused_by_its_size(tmp_path: Path) -> None:
+    folder = tmp_path / "training0"
+    folder.mkdir()
+    with (folder / "classe_0.dat").open("wb") as fh:
+        fh.truncate(2 << 30)  # 2 GiB of nothing: 134 M frames claimed
+    with pytest.raises(DataError, match=r"training0: 134217728 frames, more than the 20000000"):
+        load_sources([folder])
+
+
+def test_text_file_beyond_the_limit_is_refused_before_reading(tmp_path: Path) -> None:
+    path = tmp_path / "huge.csv"
+    with path.open("wb") as fh:
+        fh.truncate((2 << 30) + 1)
+    with pytest.raises(DataError, match=r"huge\.csv: 2147483649 bytes is more than the 2 GiB"):
+        load_sources([path])
+
+
+def test_a_line_without_end_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "r.csv"
+    path.write_bytes(b"c0,c1,c2,c3,c4,c5,c6,c7,label,repetition\n" + b"1" * (100 << 10))
+    with pytest.raises(DataError, match=r"r\.csv, line 2: a line longer than 64 KiB"):
+        load_sources([path])
+
+
+# -- messages (issue 6, item 11) ----------------------------------------------------------------
+@pytest.mark.parametrize("value", ["300", "-129", "99999999999999999999", "+1000000000"])
+def test_out_of_range_value_is_quoted_as_written(tmp_path: Path, value: str) -> None:
+    rows = [_row([1] * 8, "rest", 0)] * 3 + [_row([1, 1, value, 1, 1, 1, 1, 1], "rest", 0)]
+    path = _write_csv(tmp_path / "r.csv", rows)
+    with pytest.raises(DataError) as info:
+        load_sources([path])
+    assert f"r.csv, line 5: value {value} (channel 2) is outside the int8 range" in str(info.value)
+
+
+def test_myo_foreign_label_is_quoted_as_written(tmp_path: Path) -> None:
+    folder = _myo_session(tmp_path, labels=(1,), bad={3: "1,2,3,4,5,6,7,8,99999999999"})
+    with pytest.raises(DataError, match=r"1\.txt, line 3: label 99999999999 does not belong"):
+        load_sources([folder])
+
+
+def test_different_rates_name_the_sources(tmp_path: Path) -> None:
+    rows = [_row([1] * 8, g, r) for r in range(2) for g in ("rest", "fist")]
+    a = _write_csv(tmp_path / "a.csv", rows)
+    b = _write_csv(tmp_path / "b.csv", rows, comment="# sample_rate: 1000")
+    with pytest.raises(DataError, match=r"different sample rates.*a\.csv at 200 Hz; .*b\.csv at 1000 Hz"):
+        load_sources([a, b])
+
+
+@pytest.mark.parametrize("rate", ["0", "-5", "nan", "inf", "1e9", "abc"])
+def test_csv_sample_rate_is_checked(tmp_path: Path, rate: str) -> None:
+    path = _write_csv(tmp_path / "r.csv", [_row([1] * 8, "rest", 0)], comment=f"# sample_rate: {rate}")
+    with pytest.raises(DataError, match=r"r\.csv, line 1: sample rate .* is not a plausible sample rate"):
+        load_sources([path])
+
+
+@pytest.mark.parametrize("rate", [0.0, -1.0, np.nan, np.inf, 1e12])
+def test_npz_sample_rate_is_checked(tmp_path: Path, rate: float) -> None:
+    path = tmp_path / "r.npz"
+    np.savez(path, emg=np.zeros((2, 8), np.int8), labels=np.zeros(2, np.int8), repetitions=np.zeros(2, np.int8),
+             segments=np.zeros(2, np.int8), sample_rate=np.array(rate), gestures=np.array(["rest"]))
+    with pytest.raises(DataError, match=r"r\.npz: sample rate .* is not a plausible"):
+        load_sources([path])
+
+
+def test_npz_arrays_are_checked_from_their_headers(tmp_path: Path) -> None:
+    path = tmp_path / "r.npz"
+    np.savez(path, emg=np.zeros((2, 8), np.int8), labels=np.zeros(3, np.int8), repetitions=np.zeros(2, np.int8),
+             segments=np.zeros(2, np.int8), sample_rate=np.array(200.0), gestures=np.array(["rest"]))
+    with pytest.raises(DataError, match=r"r\.npz: labels must have one entry per frame \(2\), got shape \(3,\)"):
+        load_sources([path])
+    np.savez(path, emg=np.full((2, 8), 70000, np.int32), labels=np.zeros(2, np.int8),
+             repetitions=np.zeros(2, np.int8), segments=np.zeros(2, np.int8), sample_rate=np.array(200.0),
+             gestures=np.array(["rest"]))
+    with pytest.raises(DataError, match=r"r\.npz: EMG value 70000 does not fit int16"):
+        load_sources([path])

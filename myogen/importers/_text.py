@@ -29,7 +29,7 @@ from . import MAX_LINE_BYTES, MAX_TEXT_BYTES, MyogenWarning
 
 DOCS = "docs/data-formats.md"
 
-BLOCK_BYTES = 4 << 20  # bytes parsed at a time
+BLOCK_BYTES = 1 << 20  # bytes parsed at a time
 
 _INT = re.compile(r"\s*[+-]?\d+\s*\Z", re.ASCII)
 _WHITESPACE = np.zeros(256, dtype=bool)
@@ -146,6 +146,30 @@ def line_text(path: Path, number: int) -> str:
     return ""
 
 
+class _Rows:
+    """Rows appended block by block into one array, sized from an estimate.
+
+    Collecting blocks in a list and concatenating them would hold every row
+    twice at the end; this holds them once (plus the estimate's slack).
+    """
+
+    def __init__(self, shape_tail: tuple[int, ...], dtype, estimate: int):
+        self.data = np.empty((max(estimate, 16),) + shape_tail, dtype=dtype)
+        self.n = 0
+
+    def add(self, rows: np.ndarray) -> None:
+        end = self.n + len(rows)
+        if end > len(self.data):
+            grown = np.empty((max(end, len(self.data) * 5 // 4),) + self.data.shape[1:], dtype=self.data.dtype)
+            grown[: self.n] = self.data[: self.n]
+            self.data = grown
+        self.data[self.n : end] = rows
+        self.n = end
+
+    def result(self) -> np.ndarray:
+        return self.data[: self.n]
+
+
 @dataclass
 class _Scan:
     """What the blocks of one file add up to, besides the rows."""
@@ -190,43 +214,48 @@ def _slow_block(lines: list[bytes], numbers: np.ndarray, nfields: int, str_col: 
     return np.array(rows, dtype=np.int32).reshape(len(rows), k), np.asarray(nums, dtype=np.int32), texts
 
 
-def _fast_block(arr, starts, ends, nfields: int, str_col: int | None):
-    """Rows (int32) and text fields of a block whose lines are all well-formed, else None."""
+def _fast_block(arr, starts, ends, commas, nfields: int, str_col: int | None):
+    """Rows (int32) and text fields of a block whose lines are all well-formed, else None.
+
+    ``arr`` is the block (blank lines already spaces), ``commas`` the comma
+    positions. Temporaries stay within a few bytes per byte of the block.
+    """
     m = len(starts)
     buf = arr.copy()
     texts = None
     if str_col is not None:
-        commas = np.flatnonzero(arr == ord(",")).reshape(m, nfields - 1)
-        lo = commas[:, str_col - 1] + 1
-        hi = commas[:, str_col]
-        width = int((hi - lo).max())
+        at = commas.reshape(m, nfields - 1)
+        lo = at[:, str_col - 1] + 1
+        hi = at[:, str_col]  # the comma after the text field
+        lengths = hi - lo
+        width = int(lengths.max())
         if width == 0 or width * m > 4 * arr.size:
             return None
-        offsets = np.arange(width)
-        idx = lo[:, None] + offsets
-        inside = offsets < (hi - lo)[:, None]
-        raw = np.where(inside, arr[np.minimum(idx, arr.size - 1)], 0).astype(np.uint8)
+        raw = np.zeros((m, width), dtype=np.uint8)
+        for w in range(width + 1):
+            sel = lengths >= w
+            if w < width:
+                inside = lengths > w
+                raw[inside, w] = arr[lo[inside] + w]
+            buf[lo[sel] + w] = ord(" ")  # numpy then sees only the integer fields
         texts = raw.view(f"S{width}").reshape(m)
-        # blank out the text field and the comma after it: numpy then sees only integers
-        cover = np.zeros(arr.size + 1, dtype=np.int32)
-        np.add.at(cover, lo, 1)
-        np.add.at(cover, hi + 1, -1)
-        buf[np.cumsum(cover[:-1]) > 0] = ord(" ")
     if not _NUMERIC[buf].all():
         return None
     buf[buf == ord("\r")] = ord(" ")
     buf[buf == ord("\n")] = ord(",")
-    last = int(ends[-1])
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
         try:
-            values = np.fromstring(buf[:last].tobytes(), dtype=np.int64, sep=",")
+            values = np.fromstring(buf[: int(ends[-1])].tobytes(), dtype=np.int64, sep=",")
         except (ValueError, DeprecationWarning):
             return None
+    del buf
     k = nfields - (str_col is not None)
     if values.size != m * k:
         return None
-    ints = np.clip(values, _I32.min, _I32.max).astype(np.int32).reshape(m, k)
+    np.clip(values, _I32.min, _I32.max, out=values)
+    ints = values.astype(np.int32).reshape(m, k)
+    del values
     if texts is None:
         return ints, None
     uniq, inverse = np.unique(texts, return_inverse=True)
@@ -257,22 +286,29 @@ def read_table(
     if own:
         fh = open_text(path)
     scan = _Scan()
-    ints, nums, toks = [], [], []
+    k = nfields - (str_col is not None)
+    ints = nums = toks = None  # _Rows, made once the first block tells the bytes per line
     token_ids: dict[str, int] = {}
     token_text: list[str] = []
     token_line: list[int] = []
     n_rows = 0
     try:
+        try:
+            remaining = os.fstat(fh.fileno()).st_size - fh.tell()
+        except (OSError, AttributeError, ValueError):
+            remaining = 0
         for block, first in _blocks(fh, path, first_line):
             arr = np.frombuffer(block, dtype=np.uint8)
             nl = np.flatnonzero(arr == ord("\n"))
             starts = np.concatenate(([0], nl + 1))
             ends = np.concatenate((nl, [arr.size]))
+            del nl
             numbers = np.arange(first, first + len(starts), dtype=np.int64)
-            content = np.concatenate(([0], np.cumsum(~_WHITESPACE[arr])))
-            keep = content[ends] > content[starts]  # non-blank lines
-            commas = np.concatenate(([0], np.cumsum(arr == ord(","))))
-            counts = (commas[ends] - commas[starts] + 1)[keep]
+            keep = np.zeros(len(starts), dtype=bool)  # non-blank lines
+            real = starts < arr.size
+            keep[real] = np.logical_or.reduceat(~_WHITESPACE[arr], starts[real])
+            commas = np.flatnonzero(arr == ord(","))
+            counts = (np.searchsorted(commas, ends) - np.searchsorted(commas, starts) + 1)[keep]
             lengths = np.diff(np.concatenate((starts, [arr.size])))  # with the newline
             starts, ends, numbers = starts[keep], ends[keep], numbers[keep]
             if not len(starts):
@@ -283,13 +319,14 @@ def read_table(
                 scan.count_lines.setdefault(c, int(numbers[at]))
                 scan.count_freq[c] = scan.count_freq.get(c, 0) + int(freq)
 
-            parsed = None
+            parsed = block_tokens = None
             if counts.min() == counts.max() == nfields:
                 work = arr
                 if not keep.all():  # blank lines become spaces, which numpy's parser skips
                     work = arr.copy()
                     work[np.repeat(~keep, lengths)] = ord(" ")
-                parsed = _fast_block(work, starts, ends, nfields, str_col)
+                parsed = _fast_block(work, starts, ends, commas, nfields, str_col)
+                del work
             if parsed is not None:
                 block_ints, text = parsed
                 if text is not None:
@@ -299,13 +336,13 @@ def read_table(
                     np.minimum.at(firsts, inverse, np.arange(len(inverse)))
                     for w, word in enumerate(words):
                         local[w] = _token_id(word, int(numbers[firsts[w]]), token_ids, token_text, token_line)
-                    toks.append(local[inverse])
+                    block_tokens = local[inverse]
                 row_numbers = numbers.astype(np.int32)
             else:
                 lines = [block[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
                 block_ints, row_numbers, texts = _slow_block(lines, numbers, nfields, str_col, scan)
                 if str_col is not None:
-                    toks.append(
+                    block_tokens = (
                         np.array(
                             [_token_id(t, int(n), token_ids, token_text, token_line) for t, n in zip(texts, row_numbers.tolist())],
                             dtype=np.int32,
@@ -317,22 +354,27 @@ def read_table(
                     f"{path}: more than {max_rows} frames, the most myogen reads from one "
                     f"recording (see {DOCS})"
                 )
-            ints.append(block_ints)
-            nums.append(row_numbers)
+            if ints is None:
+                per_line = max(1.0, len(block) / max(1, len(lengths)))
+                estimate = min(max_rows, int(remaining / per_line * 1.05) + len(block_ints))
+                ints = _Rows((k,), np.int32, estimate)
+                nums = _Rows((), np.int32, estimate)
+                toks = _Rows((), np.int32, estimate)
+            ints.add(block_ints)
+            nums.add(row_numbers)
+            if block_tokens is not None:
+                toks.add(block_tokens)
     finally:
         if own:
             fh.close()
 
     _check_field_count(path, scan, nfields, what)
     _apply_bad_line_rule(path, scan)
-    k = nfields - (str_col is not None)
-    table = Table(
-        path=path,
-        ints=np.concatenate(ints) if ints else np.zeros((0, k), dtype=np.int32),
-        numbers=np.concatenate(nums) if nums else np.zeros(0, dtype=np.int32),
-    )
+    if ints is None:
+        ints, nums, toks = _Rows((k,), np.int32, 0), _Rows((), np.int32, 0), _Rows((), np.int32, 0)
+    table = Table(path=path, ints=ints.result(), numbers=nums.result())
     if str_col is not None:
-        table.tokens = np.concatenate(toks) if toks else np.zeros(0, dtype=np.int32)
+        table.tokens = toks.result()
         table.token_text = token_text
         table.token_line = token_line
     if not len(table):
