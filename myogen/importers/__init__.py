@@ -138,6 +138,15 @@ def load(
     return rec
 
 
+def file_gesture(name: str, where: str) -> str:
+    """The canonical name of a gesture named in a file; a name that is no gesture name is
+    a DataError naming ``where`` (the file and line)."""
+    try:
+        return canonical_name(name)
+    except MyogenError as exc:
+        raise DataError(f"{where}: {exc}") from None
+
+
 def is_selected(name: str, select: tuple[str, ...] | None) -> bool:
     """Whether a gesture named ``name`` in a file is wanted (always, without a selection).
 

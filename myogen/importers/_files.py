@@ -30,6 +30,14 @@ def matching_files(
     return sorted(found)
 
 
+def make_recording(source: Path, **fields) -> Recording:
+    """A Recording of ``source``; a check it fails is an error naming the file."""
+    try:
+        return Recording(**fields)
+    except DataError as exc:
+        raise DataError(f"{source}: {exc}") from None
+
+
 def stack_segments(
     parts: list[tuple[np.ndarray, np.ndarray | int, np.ndarray | int]],
     gestures: tuple[str, ...],
@@ -48,7 +56,8 @@ def stack_segments(
         labels.append(np.broadcast_to(np.asarray(label, dtype=np.int64), (n,)))
         reps.append(np.broadcast_to(np.asarray(rep, dtype=np.int64), (n,)))
         segs.append(np.full(n, segment, dtype=np.int64))
-    return Recording(
+    return make_recording(
+        source,
         emg=np.concatenate(emg).astype(np.int16, copy=False),
         labels=np.concatenate(labels),
         repetitions=np.concatenate(reps),

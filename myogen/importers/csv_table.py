@@ -21,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from . import is_selected
+from . import file_gesture, is_selected
 from ..gestures import canonical_name
 from ..recording import MYO_SAMPLE_RATE, Recording, check_sample_rate
+from ._files import make_recording
 from ._text import Table, check_int8, open_text, read_head_line, read_table
 
 _RATE = re.compile(r"#\s*sample[_ ]rate\s*[:=]\s*(\S+?)\s*(?:hz)?\s*\Z", re.IGNORECASE)
@@ -96,7 +97,7 @@ def _gesture_names(table: Table, class_names: tuple[str, ...] | None, select: tu
             if select is not None and not is_selected(token, select):
                 names.append(None)
                 continue
-            name = canonical_name(token)
+            name = file_gesture(token, where)
         names.append(name if select is None or name in select else None)
     return names
 
@@ -140,7 +141,8 @@ def load(
             f"{path}, line {int(table.numbers[row])}: repetition must be an integer from 0 to "
             f"{np.iinfo(np.int32).max - 1}, got {table.field_text(row, n_ch, str_col=n_ch)}"
         )
-    return Recording(
+    return make_recording(
+        path,
         emg=emg.astype(np.int16),
         labels=labels,
         repetitions=reps.astype(np.int64),

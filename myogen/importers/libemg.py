@@ -19,7 +19,7 @@ from ..errors import DataError
 from ..gestures import canonical_name
 from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
-from . import is_selected
+from . import file_gesture, is_selected
 from ._text import check_int8, read_table
 
 _FILE = re.compile(r"R_(\d+)_C_(\d+)\.csv\Z")
@@ -68,7 +68,7 @@ def load(
         if file.name in meta:
             if not is_selected(meta[file.name], select):
                 return None
-            return canonical_name(meta[file.name])
+            return file_gesture(meta[file.name], f"{path / 'metadata.json'} (entry for {file.name})")
         if select is not None and (class_names is None or cls >= len(class_names)):
             return None  # a class no name is given for was not asked for
         if class_names is None:

@@ -18,6 +18,7 @@ import numpy as np
 from ..errors import DataError
 from ..recording import INT8_MAX, INT8_MIN, MAX_FRAMES, Recording, check_sample_rate
 from . import is_selected
+from ._files import make_recording
 
 FORMAT_VERSION = 1
 _KEYS = ("emg", "labels", "repetitions", "segments", "sample_rate", "gestures")
@@ -185,15 +186,13 @@ def load(
         keep = new >= 0
         emg, labels, repetitions, segments = emg[keep], new[keep], repetitions[keep], segments[keep]
         names = [names[i] for i in wanted]
-    try:
-        return Recording(
-            emg=emg.astype(np.int16),
-            labels=labels,
-            repetitions=repetitions.astype(np.int64),
-            segments=segments.astype(np.int64),
-            sample_rate=rate,
-            gestures=tuple(names),
-            sources=tuple(str(s) for s in sources.reshape(-1).tolist()),
-        )
-    except DataError as exc:
-        raise DataError(f"{path}: {exc}") from None
+    return make_recording(
+        path,
+        emg=emg.astype(np.int16),
+        labels=labels,
+        repetitions=repetitions.astype(np.int64),
+        segments=segments.astype(np.int64),
+        sample_rate=rate,
+        gestures=tuple(names),
+        sources=tuple(str(s) for s in sources.reshape(-1).tolist()),
+    )
