@@ -249,12 +249,17 @@ def npz_random_bytes(d):
     return [path], [], ["junk.npz", "cannot read as a myogen .npz"]
 
 
+def source_name_too_long(d):
+    return [d / ("a" * 300 + ".csv")], [], ["aaaa", "cannot read", "file name too long"]
+
+
 CASES = [
     csv_value_300, csv_value_beyond_int64, csv_seven_channels, csv_repetition_huge, csv_rate_zero,
     csv_rate_absurd, csv_rates_differ, csv_too_many_bad_lines, csv_line_without_end, csv_beyond_size_limit,
     csv_nul_bytes, libemg_seven_channels, libemg_value_300, myo_seven_channels, myo_selected_file_mislabelled,
     dat_truncated, dat_sparse_2gib, dat_value_300, npz_seven_channels, npz_rate_nan, npz_rate_text,
     npz_header_claims_a_billion_frames, npz_labels_wrong_length, npz_emg_beyond_int16, npz_random_bytes,
+    source_name_too_long,
 ]
 
 

@@ -66,11 +66,18 @@ def _formats_text() -> str:
 
 
 def _dir_format(path: Path) -> str | None:
-    names = [p.name for p in path.iterdir() if p.is_file()]
+    names = [p.name for p in _listing(path) if p.is_file()]
     for fmt, pattern in _DIR_PATTERNS:
         if any(pattern.match(n) for n in names):
             return fmt
     return None
+
+
+def _listing(path: Path) -> list[Path]:
+    try:
+        return sorted(path.iterdir())
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read the folder ({exc.strerror or exc})") from exc
 
 
 def detect_format(path: str | Path) -> str:
@@ -87,7 +94,7 @@ def detect_format(path: str | Path) -> str:
         fmt = _dir_format(path)
         if fmt is not None:
             return fmt
-        entries = sorted(path.iterdir())
+        entries = _listing(path)
         if not entries:
             raise DataError(f"{path}: the folder is empty (expected a recording; formats: {_formats_text()})")
         hint = ""
@@ -123,16 +130,19 @@ def load(
     read. ``channels`` is the channel count the data must have.
     """
     path = Path(path)
-    if fmt is None:
-        fmt = detect_format(path)
-    elif fmt not in FORMATS:
+    if fmt is not None and fmt not in FORMATS:
         raise ParameterError(f"--format: unknown format {fmt!r} (choose from {_formats_text()})")
-    elif not path.exists():
-        raise DataError(f"{path}: no such file or folder")
     names = None if class_names is None else tuple(canonical_name(n) for n in class_names)
     wanted = None if select is None else tuple(canonical_name(n) for n in select)
-    module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
-    rec = module.load(path, class_names=names, select=wanted, channels=channels)
+    try:
+        if fmt is None:
+            fmt = detect_format(path)
+        elif not path.exists():
+            raise DataError(f"{path}: no such file or folder")
+        module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
+        rec = module.load(path, class_names=names, select=wanted, channels=channels)
+    except OSError as exc:  # a path the system refuses (too long, unreadable, vanished)
+        raise DataError(f"{str(path)[:200]}: cannot read ({exc.strerror or exc})") from exc
     if channels is not None:
         rec.require_channels(channels, str(path))
     return rec

@@ -21,7 +21,11 @@ def matching_files(
     """Files of ``folder`` whose name matches ``pattern``, with the pattern's
     integer groups, sorted by them; an error naming ``what`` if there are none."""
     found = []
-    for p in folder.iterdir():
+    try:
+        entries = list(folder.iterdir())
+    except OSError as exc:
+        raise DataError(f"{folder}: cannot read the folder ({exc.strerror or exc})") from exc
+    for p in entries:
         m = pattern.match(p.name)
         if m and p.is_file():
             found.append((tuple(int(g) for g in m.groups()), p))
