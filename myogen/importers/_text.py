@@ -185,6 +185,12 @@ class _Scan:
         if self.first_bad is None:
             self.first_bad = (number, reason)
 
+    def wrong_counts(self, numbers: np.ndarray, counts: np.ndarray, nfields: int) -> None:
+        """Lines (in file order) malformed by their field count alone."""
+        if len(numbers):
+            self.bad(int(numbers[0]), f"{int(counts[0])} fields, expected {nfields}")
+            self.bad_count += len(numbers) - 1
+
 
 def _field_problem(fields: list[str], nfields: int, str_col: int | None) -> str | None:
     if len(fields) != nfields:
@@ -320,13 +326,27 @@ def read_table(
                 scan.count_freq[c] = scan.count_freq.get(c, 0) + int(freq)
 
             parsed = block_tokens = None
-            if counts.min() == counts.max() == nfields:
+            fits = counts == nfields
+            if fits.any():
+                # lines with another field count are malformed for certain: blank them (with
+                # the blank lines) and let numpy parse the rest; any other fault takes the slow path
+                used = keep.copy()
+                used[keep] = fits
                 work = arr
-                if not keep.all():  # blank lines become spaces, which numpy's parser skips
+                if not used.all():
                     work = arr.copy()
-                    work[np.repeat(~keep, lengths)] = ord(" ")
-                parsed = _fast_block(work, starts, ends, commas, nfields, str_col)
-                del work
+                    work[np.repeat(~used, lengths)] = ord(" ")
+                at = commas if fits.all() else np.flatnonzero(work == ord(","))
+                parsed = _fast_block(work, starts[fits], ends[fits], at, nfields, str_col)
+                del work, at
+                if parsed is not None and not fits.all():
+                    scan.wrong_counts(numbers[~fits], counts[~fits], nfields)
+                    numbers = numbers[fits]
+            else:  # not one line of this block has the right field count
+                scan.wrong_counts(numbers, counts, nfields)
+                parsed = (np.zeros((0, nfields - (str_col is not None)), dtype=np.int32),
+                          None if str_col is None else ([], np.zeros(0, dtype=np.int64)))
+                numbers = numbers[:0]
             if parsed is not None:
                 block_ints, text = parsed
                 if text is not None:
@@ -399,7 +419,7 @@ def _check_field_count(path: Path, scan: _Scan, nfields: int, what: str) -> None
     """
     if not scan.count_freq:
         return
-    modal = max(scan.count_freq, key=lambda c: (scan.count_freq[c], -scan.count_lines[c]))
+    modal = max(scan.count_freq, key=lambda c: (scan.count_freq[c], -c))  # a tie: the fewer fields
     if modal != nfields:
         raise DataError(
             f"{path}, line {scan.count_lines[modal]}: {modal} comma-separated fields per line, "

@@ -39,16 +39,18 @@ def _read_header(fh, path: Path, channels: int | None) -> tuple[float, int, int]
     """(sample rate, channel count, number of the first data line); ``fh`` is left there."""
     rate = MYO_SAMPLE_RATE
     number = 0
+    seen = False  # a non-blank line
     while True:
         number += 1
         raw = read_head_line(fh, path, number)
         if raw is None:
-            if number == 1:
+            if not seen:
                 raise DataError(f"{path}: the file is empty (expected a header {_expected_header(8)})")
             raise DataError(f"{path}: no header line (expected {_expected_header(8)})")
         line = raw.decode("utf-8", errors="replace").strip()
         if not line:
             continue
+        seen = True
         if not line.startswith("#"):
             break
         m = _RATE.match(line)
