@@ -295,7 +295,7 @@ def test_unselected_broken_file_does_not_stop_training(tmp_path: Path) -> None:
     (folder / "5.txt").write_text("1,2,3\nnot a sample\n")  # broken outright
     out = tmp_path / "model"
     refused = run_cli("train", folder, "--out", out, "--no-cv", "--no-firmware", "--quiet")
-    assert_refused(refused, "5.txt", "line 1")
+    assert_refused(refused, "5.txt", "comma-separated fields per line")
     result = run_cli("train", folder, "--out", out, "--no-cv", "--no-firmware", "--quiet",
                      "--gestures", "rest,flexion,fist")
     assert result.exit_code == 0, result.output
