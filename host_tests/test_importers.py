@@ -765,3 +765,14 @@ def test_npz_arrays_are_checked_from_their_headers(tmp_path: Path) -> None:
              gestures=np.array(["rest"]))
     with pytest.raises(DataError, match=r"r\.npz: EMG value 70000 does not fit int16"):
         load_sources([path])
+
+
+@pytest.mark.parametrize("block", [1, 23, 24, 25, 4096])
+def test_quoted_value_found_whatever_the_block_size(tmp_path: Path, monkeypatch, block: int) -> None:
+    import myogen.importers._text as text
+
+    rows = [_row([1] * 8, "rest", 0)] * 6 + [_row([1, 1, 1, 1, 1, 300, 1, 1], "rest", 0)]
+    path = _write_csv(tmp_path / "r.csv", rows)  # lines of 23 bytes after a 41-byte header
+    monkeypatch.setattr(text, "BLOCK_BYTES", block)
+    with pytest.raises(DataError, match=r"r\.csv, line 8: value 300 \(channel 5\)"):
+        load_sources([path])

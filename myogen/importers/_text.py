@@ -1,8 +1,9 @@
 """Shared parsing for the comma-separated text layouts, in bounded memory.
 
 A file is read in blocks of whole lines (:data:`BLOCK_BYTES`); each block is
-parsed by numpy's C parser straight from its bytes, and only a block that
-numpy cannot take (a malformed line in it) is parsed line by line, to find
+parsed by numpy's C parser straight from its bytes (lines with a wrong field
+count are found and set aside vectorised), and only a block that numpy
+still cannot take (a malformed field in it) is parsed line by line, to find
 the bad lines and report them by number. Integer fields are kept as int32
 (saturated: anything beyond is out of every range myogen accepts), so
 memory follows the file's content, never a Python object per line or field.
@@ -141,6 +142,8 @@ def line_text(path: Path, number: int) -> str:
     with open_text(path) as fh:
         for block, first in _blocks(fh, path, 1):
             lines = block.split(b"\n")
+            if block.endswith(b"\n"):
+                lines.pop()
             if number < first + len(lines):
                 return lines[number - first].decode("utf-8", errors="replace").strip()
     return ""
@@ -271,6 +274,84 @@ def _fast_block(arr, starts, ends, commas, nfields: int, str_col: int | None):
     return ints, (words, inverse.reshape(-1))
 
 
+class _Tokens:
+    """The distinct text fields of a file, each with the line it first appears on."""
+
+    def __init__(self) -> None:
+        self.ids: dict[str, int] = {}
+        self.text: list[str] = []
+        self.line: list[int] = []
+
+    def id(self, word: str, line: int) -> int:
+        got = self.ids.get(word)
+        if got is None:
+            got = self.ids[word] = len(self.text)
+            self.text.append(word)
+            self.line.append(line)
+        return got
+
+
+def _parse_block(block: bytes, first: int, nfields: int, str_col: int | None, scan: _Scan, tokens: _Tokens):
+    """(int rows, their line numbers, their token ids or None) of one block of whole lines."""
+    arr = np.frombuffer(block, dtype=np.uint8)
+    nl = np.flatnonzero(arr == ord("\n"))
+    starts = np.concatenate(([0], nl + 1))
+    ends = np.concatenate((nl, [arr.size]))
+    del nl
+    numbers = np.arange(first, first + len(starts), dtype=np.int64)
+    keep = np.zeros(len(starts), dtype=bool)  # non-blank lines
+    real = starts < arr.size
+    keep[real] = np.logical_or.reduceat(~_WHITESPACE[arr], starts[real])
+    commas = np.flatnonzero(arr == ord(","))
+    counts = (np.searchsorted(commas, ends) - np.searchsorted(commas, starts) + 1)[keep]
+    lengths = np.diff(np.concatenate((starts, [arr.size])))  # with the newline
+    starts, ends, numbers = starts[keep], ends[keep], numbers[keep]
+    k = nfields - (str_col is not None)
+    no_rows = np.zeros((0, k), dtype=np.int32), np.zeros(0, dtype=np.int32), None
+    if not len(starts):
+        return no_rows
+    scan.n_lines += len(starts)
+    vals, first_at = np.unique(counts, return_index=True)
+    for c, at, freq in zip(vals.tolist(), first_at.tolist(), np.bincount(np.searchsorted(vals, counts))):
+        scan.count_lines.setdefault(c, int(numbers[at]))
+        scan.count_freq[c] = scan.count_freq.get(c, 0) + int(freq)
+
+    fits = counts == nfields
+    if not fits.any():
+        scan.wrong_counts(numbers, counts, nfields)
+        return no_rows
+    # lines with another field count are malformed for certain: blank them (with the
+    # blank lines) and let numpy parse the rest; any other fault takes the slow path
+    used = keep.copy()
+    used[keep] = fits
+    work = arr
+    if not used.all():
+        work = arr.copy()
+        work[np.repeat(~used, lengths)] = ord(" ")
+    at = commas if fits.all() else np.flatnonzero(work == ord(","))
+    parsed = _fast_block(work, starts[fits], ends[fits], at, nfields, str_col)
+    del work, at, commas
+    if parsed is None:
+        lines = [block[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
+        ints, row_numbers, texts = _slow_block(lines, numbers, nfields, str_col, scan)
+        ids = None
+        if str_col is not None:
+            ids = np.array([tokens.id(t, n) for t, n in zip(texts, row_numbers.tolist())], dtype=np.int32)
+        return ints, row_numbers, ids
+    if not fits.all():
+        scan.wrong_counts(numbers[~fits], counts[~fits], nfields)
+        numbers = numbers[fits]
+    ints, text = parsed
+    ids = None
+    if text is not None:
+        words, inverse = text
+        firsts = np.full(len(words), len(inverse))
+        np.minimum.at(firsts, inverse, np.arange(len(inverse)))
+        local = np.array([tokens.id(w, int(numbers[f])) for w, f in zip(words, firsts.tolist())], dtype=np.int32)
+        ids = local[inverse]
+    return ints, numbers.astype(np.int32), ids
+
+
 def read_table(
     path: Path,
     nfields: int,
@@ -292,123 +373,43 @@ def read_table(
     if own:
         fh = open_text(path)
     scan = _Scan()
+    tokens = _Tokens()
     k = nfields - (str_col is not None)
-    ints = nums = toks = None  # _Rows, made once the first block tells the bytes per line
-    token_ids: dict[str, int] = {}
-    token_text: list[str] = []
-    token_line: list[int] = []
-    n_rows = 0
+    rows = nums = ids = None  # _Rows, made once the first block tells the bytes per line
     try:
         try:
             remaining = os.fstat(fh.fileno()).st_size - fh.tell()
         except (OSError, AttributeError, ValueError):
             remaining = 0
         for block, first in _blocks(fh, path, first_line):
-            arr = np.frombuffer(block, dtype=np.uint8)
-            nl = np.flatnonzero(arr == ord("\n"))
-            starts = np.concatenate(([0], nl + 1))
-            ends = np.concatenate((nl, [arr.size]))
-            del nl
-            numbers = np.arange(first, first + len(starts), dtype=np.int64)
-            keep = np.zeros(len(starts), dtype=bool)  # non-blank lines
-            real = starts < arr.size
-            keep[real] = np.logical_or.reduceat(~_WHITESPACE[arr], starts[real])
-            commas = np.flatnonzero(arr == ord(","))
-            counts = (np.searchsorted(commas, ends) - np.searchsorted(commas, starts) + 1)[keep]
-            lengths = np.diff(np.concatenate((starts, [arr.size])))  # with the newline
-            starts, ends, numbers = starts[keep], ends[keep], numbers[keep]
-            if not len(starts):
-                continue
-            scan.n_lines += len(starts)
-            vals, first_at = np.unique(counts, return_index=True)
-            for c, at, freq in zip(vals.tolist(), first_at.tolist(), np.bincount(np.searchsorted(vals, counts))):
-                scan.count_lines.setdefault(c, int(numbers[at]))
-                scan.count_freq[c] = scan.count_freq.get(c, 0) + int(freq)
-
-            parsed = block_tokens = None
-            fits = counts == nfields
-            if fits.any():
-                # lines with another field count are malformed for certain: blank them (with
-                # the blank lines) and let numpy parse the rest; any other fault takes the slow path
-                used = keep.copy()
-                used[keep] = fits
-                work = arr
-                if not used.all():
-                    work = arr.copy()
-                    work[np.repeat(~used, lengths)] = ord(" ")
-                at = commas if fits.all() else np.flatnonzero(work == ord(","))
-                parsed = _fast_block(work, starts[fits], ends[fits], at, nfields, str_col)
-                del work, at
-                if parsed is not None and not fits.all():
-                    scan.wrong_counts(numbers[~fits], counts[~fits], nfields)
-                    numbers = numbers[fits]
-            else:  # not one line of this block has the right field count
-                scan.wrong_counts(numbers, counts, nfields)
-                parsed = (np.zeros((0, nfields - (str_col is not None)), dtype=np.int32),
-                          None if str_col is None else ([], np.zeros(0, dtype=np.int64)))
-                numbers = numbers[:0]
-            if parsed is not None:
-                block_ints, text = parsed
-                if text is not None:
-                    words, inverse = text
-                    local = np.empty(len(words), dtype=np.int32)
-                    firsts = np.full(len(words), len(inverse))
-                    np.minimum.at(firsts, inverse, np.arange(len(inverse)))
-                    for w, word in enumerate(words):
-                        local[w] = _token_id(word, int(numbers[firsts[w]]), token_ids, token_text, token_line)
-                    block_tokens = local[inverse]
-                row_numbers = numbers.astype(np.int32)
-            else:
-                lines = [block[s:e] for s, e in zip(starts.tolist(), ends.tolist())]
-                block_ints, row_numbers, texts = _slow_block(lines, numbers, nfields, str_col, scan)
-                if str_col is not None:
-                    block_tokens = (
-                        np.array(
-                            [_token_id(t, int(n), token_ids, token_text, token_line) for t, n in zip(texts, row_numbers.tolist())],
-                            dtype=np.int32,
-                        )
-                    )
-            n_rows += len(block_ints)
-            if n_rows > max_rows:
+            block_rows, block_nums, block_ids = _parse_block(block, first, nfields, str_col, scan, tokens)
+            if rows is None:
+                per_line = len(block) / (block.count(b"\n") + 1)
+                estimate = min(max_rows + 1, int(remaining / max(per_line, 1.0) * 1.05) + len(block_rows))
+                rows, nums, ids = _Rows((k,), np.int32, estimate), _Rows((), np.int32, estimate), _Rows((), np.int32, estimate)
+            if rows.n + len(block_rows) > max_rows:
                 raise DataError(
                     f"{path}: more than {max_rows} frames, the most myogen reads from one "
                     f"recording (see {DOCS})"
                 )
-            if ints is None:
-                per_line = max(1.0, len(block) / max(1, len(lengths)))
-                estimate = min(max_rows, int(remaining / per_line * 1.05) + len(block_ints))
-                ints = _Rows((k,), np.int32, estimate)
-                nums = _Rows((), np.int32, estimate)
-                toks = _Rows((), np.int32, estimate)
-            ints.add(block_ints)
-            nums.add(row_numbers)
-            if block_tokens is not None:
-                toks.add(block_tokens)
+            rows.add(block_rows)
+            nums.add(block_nums)
+            if block_ids is not None:
+                ids.add(block_ids)
     finally:
         if own:
             fh.close()
 
     _check_field_count(path, scan, nfields, what)
     _apply_bad_line_rule(path, scan)
-    if ints is None:
-        ints, nums, toks = _Rows((k,), np.int32, 0), _Rows((), np.int32, 0), _Rows((), np.int32, 0)
-    table = Table(path=path, ints=ints.result(), numbers=nums.result())
-    if str_col is not None:
-        table.tokens = toks.result()
-        table.token_text = token_text
-        table.token_line = token_line
-    if not len(table):
+    if rows is None or not rows.n:
         raise DataError(f"{path}: no data lines")
+    table = Table(path=path, ints=rows.result(), numbers=nums.result())
+    if str_col is not None:
+        table.tokens = ids.result()
+        table.token_text = tokens.text
+        table.token_line = tokens.line
     return table
-
-
-def _token_id(word: str, line: int, ids: dict[str, int], text: list[str], lines: list[int]) -> int:
-    got = ids.get(word)
-    if got is None:
-        got = ids[word] = len(text)
-        text.append(word)
-        lines.append(line)
-    return got
 
 
 def _check_field_count(path: Path, scan: _Scan, nfields: int, what: str) -> None:
