@@ -686,7 +686,7 @@ def test_frame_limit_is_checked_while_reading(tmp_path: Path, monkeypatch) -> No
 
     path = _big_csv(tmp_path / "big.csv", 30_000)
     monkeypatch.setattr(text, "BLOCK_BYTES", 1 << 16)
-    with pytest.raises(DataError, match=r"big\.csv: more than 10000 frames"):
+    with pytest.raises(DataError, match=r"big\.csv: more than the 10000 frames left of the 20000000"):
         text.read_table(path, 10, "x", str_col=8, max_rows=10_000)
 
 
@@ -776,3 +776,10 @@ def test_quoted_value_found_whatever_the_block_size(tmp_path: Path, monkeypatch,
     monkeypatch.setattr(text, "BLOCK_BYTES", block)
     with pytest.raises(DataError, match=r"r\.csv, line 8: value 300 \(channel 5\)"):
         load_sources([path])
+
+
+def test_frame_limit_counts_the_whole_folder(tmp_path: Path, monkeypatch) -> None:
+    folder = _myo_session(tmp_path, labels=(0, 1))  # 1000 frames each
+    monkeypatch.setattr(myo_readings, "MAX_FRAMES", 1500)
+    with pytest.raises(DataError, match=r"1\.txt: more than the 500 frames left"):
+        load_sources([folder])

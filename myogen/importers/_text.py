@@ -388,9 +388,10 @@ def read_table(
                 estimate = min(max_rows + 1, int(remaining / max(per_line, 1.0) * 1.05) + len(block_rows))
                 rows, nums, ids = _Rows((k,), np.int32, estimate), _Rows((), np.int32, estimate), _Rows((), np.int32, estimate)
             if rows.n + len(block_rows) > max_rows:
+                left = "" if max_rows == MAX_FRAMES else " left"
                 raise DataError(
-                    f"{path}: more than {max_rows} frames, the most myogen reads from one "
-                    f"recording (see {DOCS})"
+                    f"{path}: more than the {max_rows} frames{left} of the {MAX_FRAMES} that myogen "
+                    f"reads from a recording (see {DOCS})"
                 )
             rows.add(block_rows)
             nums.add(block_nums)

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..gestures import canonical_name
-from ..recording import MYO_CHANNELS, Recording
+from ..recording import MAX_FRAMES, MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
 from . import file_gesture, is_selected
 from ._text import check_int8, read_table
@@ -94,7 +94,8 @@ def load(
             gestures.append(name)
     parts = []
     for (rep, _, file), name in zip(files, names):
-        table = read_table(file, MYO_CHANNELS, f"{MYO_CHANNELS} channels")
+        read = sum(len(p[0]) for p in parts)
+        table = read_table(file, MYO_CHANNELS, f"{MYO_CHANNELS} channels", max_rows=MAX_FRAMES - read)
         check_int8(table, table.ints)
         parts.append((table.ints.astype(np.int16), gestures.index(name), rep))
     return stack_segments(parts, tuple(gestures), path)

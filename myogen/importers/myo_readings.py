@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import MYO_CHANNELS, Recording
+from ..recording import MAX_FRAMES, MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
 from ._text import check_int8, read_table
 
@@ -55,9 +55,9 @@ def session_files(folder: Path, select: tuple[str, ...] | None = None) -> list[t
     return found
 
 
-def read_file(path: Path, label: int) -> tuple[np.ndarray, np.ndarray]:
-    """(emg (n, 8), labels (n,)) of one file, checked."""
-    table = read_table(path, _FIELDS, f"{MYO_CHANNELS} channels and the label")
+def read_file(path: Path, label: int, max_rows: int = MAX_FRAMES) -> tuple[np.ndarray, np.ndarray]:
+    """(emg (n, 8), labels (n,)) of one file, checked; at most ``max_rows`` frames."""
+    table = read_table(path, _FIELDS, f"{MYO_CHANNELS} channels and the label", max_rows=max_rows)
     emg = table.ints[:, :MYO_CHANNELS]
     check_int8(table, emg)
     labels = table.ints[:, MYO_CHANNELS]
@@ -113,7 +113,7 @@ def load(
     parts = []
     max_reps = 1
     for label, file in files:
-        emg, labels = read_file(file, label)
+        emg, labels = read_file(file, label, MAX_FRAMES - sum(len(p[1]) for p in parts))
         if label == 0:
             reps = None
         else:
