@@ -446,7 +446,7 @@ def _fixed_model_for(model_dir: Path):
     fixed_json = model_dir / "generated" / "fixed_model.json"
     if fixed_json.is_file():
         try:
-            return FixedModel.from_dict(json.loads(fixed_json.read_text()))
+            return FixedModel.from_dict(json.loads(fixed_json.read_text()), str(fixed_json))
         except (ValueError, TypeError, KeyError) as exc:
             raise MyogenError(f"{fixed_json}: malformed ({exc})") from None
     return quantize(load_model(model_dir))

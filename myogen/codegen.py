@@ -33,6 +33,42 @@ def _c_int32(value: int) -> str:
     return f"({value})" if value < 0 else str(value)
 
 
+def c_string(text: str) -> str:
+    """``text`` as a C string literal (quotes included) that is the same bytes (UTF-8).
+
+    Printable ASCII stays as it is except ``\\`` and ``"``; ``?`` is escaped so no
+    trigraph (``??/``) can form; every other byte becomes a three-digit octal
+    escape (octal, not hex: a hex escape would swallow a following digit).
+    """
+    out = []
+    for byte in str(text).encode("utf-8"):
+        ch = chr(byte)
+        if byte == 0:
+            raise ValueError(f"a C string cannot hold a NUL character: {text!r}")
+        if ch in '\\"?':
+            out.append("\\" + ch)
+        elif 0x20 <= byte <= 0x7E:
+            out.append(ch)
+        else:
+            out.append(f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def c_comment(text: str) -> str:
+    """``text`` made safe inside ``/* ... */``: one line of printable ASCII with
+    no comment delimiter, no trigraph and no backslash (which could splice lines)."""
+    safe = "".join(ch if " " <= ch <= "~" and ch != "\\" else "_" for ch in str(text))
+    while "??" in safe:
+        safe = safe.replace("??", "? ?")
+    safe = safe.replace("*/", "* /").replace("/*", "/ *")
+    # a leading or trailing * or / could pair with the template's own delimiter
+    if safe[:1] in ("*", "/"):
+        safe = " " + safe
+    if safe[-1:] in ("*", "/"):
+        safe = safe + " "
+    return safe
+
+
 def _environment() -> jinja2.Environment:
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(data_dir("templates"))),
@@ -41,6 +77,9 @@ def _environment() -> jinja2.Environment:
         autoescape=False,
     )
     env.globals["c_int32"] = _c_int32
+    # every name or other model-file text reaches the C only through these two
+    env.filters["c_string"] = c_string
+    env.filters["c_comment"] = c_comment
     return env
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from . import __version__
 from .envelope import LowpassDesign
 from .errors import DataError
+from .gestures import check_names
 from .normalization import CLAMP_RANGE, normalize
 from .proportional import RestGate, magnitude
 
@@ -107,7 +108,7 @@ class Model:
             )
             prototypes = np.asarray(d["prototypes"], dtype=np.float64)
             labels = np.asarray(d["prototype_labels"], dtype=np.int64)
-            gestures = tuple(str(g) for g in d["gestures"])
+            gestures = check_names(d["gestures"], where)
             channels = int(d["channels"])
             if prototypes.ndim != 2 or prototypes.shape[1] != channels or len(labels) != len(prototypes):
                 raise DataError(f"{where}: prototype table does not match {channels} channels")

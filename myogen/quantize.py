@@ -31,6 +31,7 @@ from . import __version__
 from .biquad_q31 import BiquadQ31
 from .envelope import INPUT_SHIFT, envelope_bounds
 from .errors import ParameterError
+from .gestures import check_names
 from .model import Model
 from .normalization import CLAMP_RANGE
 
@@ -133,8 +134,9 @@ class FixedModel:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n"
 
     @classmethod
-    def from_dict(cls, d: dict) -> "FixedModel":
+    def from_dict(cls, d: dict, where: str = "fixed_model.json") -> "FixedModel":
         d = dict(d)
+        check_names(d["gestures"], where)
         d["prototypes"] = tuple(tuple(int(v) for v in p) for p in d["prototypes"])
         for key in ("gestures", "coefficients", "prototype_gesture", "mmax_q23", "scale_recip", "notes"):
             d[key] = tuple(d[key])

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import DataError, ParameterError
+from .gestures import check_names
 
 MYO_CHANNELS = 8
 MYO_SAMPLE_RATE = 200.0
@@ -48,6 +49,8 @@ class Recording:
         if emg.ndim != 2:
             raise DataError(f"EMG must be a 2-D array (frames x channels), got shape {emg.shape}")
         n = emg.shape[0]
+        # the names reach the generated C: one rule, no duplicates (importers check first, naming the line)
+        check_names(self.gestures, f"recording {self.sources[0]}" if self.sources else "recording")
         for name in ("labels", "repetitions", "segments"):
             arr = np.asarray(getattr(self, name))
             if arr.shape != (n,):

@@ -17,7 +17,7 @@ import re
 from pathlib import Path
 
 from ..errors import DataError, ParameterError
-from ..gestures import canonical_name
+from ..gestures import canonical_name, check_names
 from ..recording import Recording, concatenate
 from ..resources import package_file
 
@@ -111,7 +111,10 @@ def load(path: str | Path, fmt: str | None = None, class_names: tuple[str, ...] 
         raise ParameterError(f"--format: unknown format {fmt!r} (choose from {_formats_text()})")
     elif not path.exists():
         raise DataError(f"{path}: no such file or folder")
-    names = None if class_names is None else tuple(canonical_name(n) for n in class_names)
+    names = None
+    if class_names is not None:
+        names = check_names((canonical_name(n, "--gestures", ParameterError) for n in class_names),
+                            "--gestures", ParameterError)
     module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
     return module.load(path, class_names=names)
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..gestures import canonical_name
+from ..gestures import canonical_name, gesture_key
 from ..recording import MYO_SAMPLE_RATE, Recording
 from ._text import Lines, check_int8, parse_with_strings, read_lines, require_rows
 
@@ -85,8 +85,10 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
 
     uniq, first, inverse = np.unique(label_text, return_index=True, return_inverse=True)
     names = []
+    spelled: dict[str, tuple[object, int]] = {}  # gesture -> (how the file writes it, first line)
     for token, row in zip(uniq.tolist(), first.tolist()):
-        where = f"{path}, line {int(numbers[row])}"
+        line = int(numbers[row])
+        where = f"{path}, line {line}"
         if _NUMBER.match(token):
             if class_names is None:
                 raise DataError(
@@ -99,9 +101,17 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
                     f"{where}: label {cls} has no name: --gestures lists {len(class_names)} "
                     f"name(s) ({', '.join(class_names)}), in class-index order from 0"
                 )
-            names.append(canonical_name(class_names[cls]))
+            name, spelling = canonical_name(class_names[cls], "--gestures"), cls
         else:
-            names.append(canonical_name(token))
+            name, spelling = canonical_name(token, where), gesture_key(token)
+        # two spellings of one gesture (rest and neutral) would silently merge two classes
+        if name in spelled and spelled[name][0] != spelling:
+            raise DataError(
+                f"{where}: label {token!r} means gesture {name!r}, which line {spelled[name][1]} "
+                f"writes as {spelled[name][0]!r}; write one name per gesture"
+            )
+        spelled.setdefault(name, (spelling, line))
+        names.append(name)
     # gesture order: class-name order when given, then first appearance
     order = sorted(
         set(names),

@@ -37,11 +37,31 @@ def read_metadata(folder: Path) -> dict[str, str]:
     names = {}
     for key, value in data.items():
         if isinstance(value, dict) and "class_name" in value:
-            name = str(value["class_name"])
-            if not name.strip():
-                raise DataError(f"{meta}: empty class_name for {key!r}")
+            name = value["class_name"]
+            if not isinstance(name, str):
+                raise DataError(f"{meta}: class_name for {key!r} must be a string, got {name!r}")
             names[key.replace("\\", "/").rsplit("/", 1)[-1]] = name
     return names
+
+
+def _check_one_name_per_class(folder: Path, files: list[tuple[int, int, Path]], names: list[str]) -> None:
+    """Each class number has one name and each name one class: otherwise two
+    classes would silently merge (or one split) by name."""
+    by_class: dict[int, tuple[str, Path]] = {}
+    by_name: dict[str, tuple[int, Path]] = {}
+    for (_, cls, file), name in zip(files, names):
+        seen_name, seen_file = by_class.setdefault(cls, (name, file))
+        if seen_name != name:
+            raise DataError(
+                f"{folder / 'metadata.json'}: class {cls} is {seen_name!r} for {seen_file.name} "
+                f"but {name!r} for {file.name}; a class needs one name"
+            )
+        seen_cls, seen_file = by_name.setdefault(name, (cls, file))
+        if seen_cls != cls:
+            raise DataError(
+                f"{folder / 'metadata.json'}: classes {seen_cls} ({seen_file.name}) and {cls} ({file.name}) "
+                f"are both gesture {name!r}; give every class its own gesture name"
+            )
 
 
 def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
@@ -54,7 +74,7 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
 
     def name_of(cls: int, file: Path) -> str:
         if file.name in meta:
-            return canonical_name(meta[file.name])
+            return canonical_name(meta[file.name], f"{path / 'metadata.json'}, class_name for {file.name}")
         if class_names is None:
             where = "has no entry for it" if meta else "is missing"
             raise DataError(
@@ -66,9 +86,10 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
                 f"{file}: class {cls} has no name: --gestures lists {len(class_names)} "
                 f"name(s) ({', '.join(class_names)}), in class-index order from 0"
             )
-        return canonical_name(class_names[cls])
+        return canonical_name(class_names[cls], "--gestures")
 
     names = [name_of(cls, file) for _, cls, file in files]
+    _check_one_name_per_class(path, files, names)
     gestures: list[str] = []
     for (_, cls, _), name in sorted(zip(files, names), key=lambda t: t[0][1]):
         if name not in gestures:

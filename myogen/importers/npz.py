@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
+from ..gestures import canonical_name, check_names
 from ..recording import INT8_MAX, INT8_MIN, Recording
 
 FORMAT_VERSION = 1
@@ -101,12 +102,14 @@ def load(path: Path, class_names: tuple[str, ...] | None = None) -> Recording:
         raise DataError(f"{path}: gestures and sources must be 1-D string arrays")
     if sample_rate.shape != () or not np.issubdtype(sample_rate.dtype, np.number):
         raise DataError(f"{path}: sample_rate must be a number")
+    where = f"{path}: gestures"
+    names = check_names((canonical_name(str(g), where) for g in gestures.tolist()), where)
     return Recording(
         emg=emg.astype(np.int16),
         labels=labels.astype(np.int64),
         repetitions=repetitions.astype(np.int64),
         segments=segments.astype(np.int64),
         sample_rate=float(sample_rate),
-        gestures=tuple(str(g) for g in gestures.tolist()),
+        gestures=names,
         sources=tuple(str(s) for s in sources.reshape(-1).tolist()),
     )
