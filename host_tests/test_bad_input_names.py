@@ -40,8 +40,10 @@ def write_csv(path: Path, labels=("rest", "fist")) -> Path:
     return path
 
 
-def write_libemg(folder: Path, class_names: list[object], reps: int = 2, per: int = 160) -> Path:
-    """R_<rep>_C_<class>.csv files and a metadata.json naming each file's class."""
+def write_libemg(folder: Path, class_names: list[object], reps: int = 2, per: int = 160,
+                 renamed: dict[str, str] | None = None) -> Path:
+    """R_<rep>_C_<class>.csv files and a metadata.json naming each file's class
+    (``renamed``: file name -> another class_name for that one file)."""
     folder.mkdir(parents=True)
     rng = np.random.default_rng(2)
     meta = {}
@@ -51,7 +53,7 @@ def write_libemg(folder: Path, class_names: list[object], reps: int = 2, per: in
             file = folder / f"R_{rep}_C_{cls}.csv"
             file.write_text("\n".join(",".join(str(v) for v in rng.integers(-amp, amp + 1, 8))
                                       for _ in range(per)) + "\n")
-            meta[f"data/{file.name}"] = {"class_name": name, "rep": rep}
+            meta[f"data/{file.name}"] = {"class_name": (renamed or {}).get(file.name, name), "rep": rep}
     (folder / "metadata.json").write_text(json.dumps(meta))
     return folder
 
@@ -99,6 +101,9 @@ TRAIN_CASES = [
      ["metadata.json", "classes 1", "2", "'fist'"]),
     ("libemg-metadata-alias-of-rest", lambda d: write_libemg(d / "sess", ["rest", "neutral"]), [],
      ["metadata.json", "classes 0", "1", "'rest'"]),
+    ("libemg-metadata-class-renamed",
+     lambda d: write_libemg(d / "sess", ["rest", "fist"], renamed={"R_1_C_1.csv": "flexion"}), [],
+     ["metadata.json", "class 1 is 'fist' for R_0_C_1.csv but 'flexion' for R_1_C_1.csv"]),
     ("libemg-metadata-empty-name", lambda d: write_libemg(d / "sess", ["rest", " - "]), [],
      ["metadata.json", "R_0_C_1.csv", "is empty"]),
     ("libemg-metadata-null-name", lambda d: write_libemg(d / "sess", ["rest", None]), [],

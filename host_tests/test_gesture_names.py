@@ -26,6 +26,7 @@ from myogen.codegen import c_comment, c_string, render
 from myogen.errors import DataError, MyogenError, ParameterError
 from myogen.gestures import CANONICAL, MAX_NAME_LENGTH, canonical_name, check_names, name_problem, parse_gesture_list
 from myogen.quantize import quantize
+from myogen.recording import Recording
 from myogen.resources import data_dir
 from synthetic import make_model
 
@@ -98,6 +99,13 @@ def test_an_accepted_name_is_always_safe_c_text(raw):
 def test_model_name_lists_must_be_valid_and_distinct(names, words):
     with pytest.raises(DataError, match=re.escape(words)):
         check_names(names, "model.json")
+
+
+@pytest.mark.parametrize("gestures", [("rest", 'fi"st'), ("rest", "rest"), ("rest", "neutral"), ("rest", "")])
+def test_a_recording_built_in_code_obeys_the_rule_too(gestures):
+    with pytest.raises(DataError, match=r"recording a\.csv: gesture name"):
+        Recording(emg=np.zeros((2, 8)), labels=np.array([0, 1]), repetitions=np.zeros(2, dtype=int),
+                  segments=np.zeros(2, dtype=int), sample_rate=200.0, gestures=gestures, sources=("a.csv",))
 
 
 @pytest.mark.parametrize("text,words", [
