@@ -41,7 +41,12 @@ set(MYOGEN_FCF_FOPT "0xFF" CACHE STRING "MK22 Flash Configuration Field FOPT byt
 # DANGEROUS: exists only to test the post-build FSEC check. Any value other
 # than 0xFE can secure or permanently lock the MCU; such a build fails on purpose.
 set(MYOGEN_FCF_FSEC "0xFE" CACHE STRING "MK22 FSEC byte (0x40C). DANGEROUS: keep 0xFE")
-option(MYOGEN_GENERATED_WERROR "Treat warnings in the generated code as errors" OFF)
+set(MYOGEN_OPT "" CACHE STRING
+    "Optimisation flag for every source, replacing the build type's (-O0, -O1, -O2, -O3, -Os, -Og; empty: the build type's)")
+set(MYOGEN_EXTRA_DEFINES "" CACHE STRING
+    "Extra preprocessor definitions for every source, a ;-list of NAME or NAME=VALUE (e.g. MYOGEN_PORTABLE)")
+set(MYOGEN_USER_SOURCES "" CACHE STRING
+    "Your own C files (board drivers, application code) added to the image; their warnings are not fatal")
 
 if(NOT MYOGEN_BOARD MATCHES "^(mk22|qemu)$")
   message(FATAL_ERROR "MYOGEN_BOARD must be mk22 or qemu, not '${MYOGEN_BOARD}'")
@@ -50,9 +55,18 @@ if(NOT MYOGEN_GENERATED_DIR)
   message(FATAL_ERROR "set -DMYOGEN_GENERATED_DIR=<directory made by myogen's code generator>")
 endif()
 get_filename_component(MYOGEN_GENERATED_DIR "${MYOGEN_GENERATED_DIR}" ABSOLUTE)
-foreach(_f myogen.h myogen.c)
+foreach(_f myogen.h myogen_model.h myogen.c)
   if(NOT EXISTS "${MYOGEN_GENERATED_DIR}/${_f}")
     message(FATAL_ERROR "${MYOGEN_GENERATED_DIR} has no ${_f}: not a myogen generated directory")
+  endif()
+endforeach()
+
+if(MYOGEN_OPT AND NOT MYOGEN_OPT MATCHES "^-O[0123sg]?$")
+  message(FATAL_ERROR "MYOGEN_OPT must be one of -O0 -O1 -O2 -O3 -Os -Og, not '${MYOGEN_OPT}'")
+endif()
+foreach(_d IN LISTS MYOGEN_EXTRA_DEFINES)
+  if(NOT _d MATCHES "^[A-Za-z_][A-Za-z0-9_]*(=.*)?$")
+    message(FATAL_ERROR "MYOGEN_EXTRA_DEFINES: '${_d}' is not NAME or NAME=VALUE")
   endif()
 endforeach()
 
@@ -67,32 +81,43 @@ set(CMAKE_C_FLAGS_RELEASE "-O2 -DNDEBUG")
 set(CMAKE_C_FLAGS_MINSIZEREL "-Os -DNDEBUG")
 set(CMAKE_C_FLAGS_RELWITHDEBINFO "-O2 -DNDEBUG")
 set(CMAKE_C_FLAGS_DEBUG "-Og")
+if(MYOGEN_OPT)
+  foreach(_cfg RELEASE MINSIZEREL RELWITHDEBINFO DEBUG)
+    string(REGEX REPLACE "-O[0-9a-z]*" "${MYOGEN_OPT}" CMAKE_C_FLAGS_${_cfg} "${CMAKE_C_FLAGS_${_cfg}}")
+  endforeach()
+endif()
 set(CMAKE_C_STANDARD 99)
 set(CMAKE_C_STANDARD_REQUIRED ON)
 set(CMAKE_C_EXTENSIONS OFF)
 set(CMAKE_EXPORT_COMPILE_COMMANDS ON) # compile_commands.json: lets tests compare the boards' core flags
 
 set(MYOGEN_COMMON_OPTIONS -g -fno-common -fcallgraph-info=su)
-set(MYOGEN_WARNINGS -Wall -Wextra -Wconversion -Werror)
+# Warnings: the generated predictor, firmware/core and the board ports are
+# compiled with every warning an error (the generated code must never build
+# with a warning: one is a sign of a constant that does not fit its type).
+# MYOGEN_USER_SOURCES get the same warnings, not fatal.
+set(MYOGEN_WARNINGS -Wall -Wextra -Wconversion)
+set(MYOGEN_STRICT_WARNINGS ${MYOGEN_WARNINGS} -Werror)
 
 # ---- the predictor core: identical for every board -----------------------------
 add_library(myogen_core OBJECT
   "${MYOGEN_GENERATED_DIR}/myogen.c"
   "${FW}/core/app.c")
 target_include_directories(myogen_core PUBLIC "${MYOGEN_GENERATED_DIR}" "${FW}/core")
-target_compile_options(myogen_core PRIVATE ${MYOGEN_COMMON_OPTIONS} -Wall -Wextra -Wconversion)
-set_source_files_properties("${FW}/core/app.c" PROPERTIES COMPILE_OPTIONS "-Werror")
-if(MYOGEN_GENERATED_WERROR)
-  set_source_files_properties("${MYOGEN_GENERATED_DIR}/myogen.c" PROPERTIES COMPILE_OPTIONS "-Werror")
-endif()
+target_compile_options(myogen_core PRIVATE ${MYOGEN_COMMON_OPTIONS} ${MYOGEN_STRICT_WARNINGS})
+target_compile_definitions(myogen_core PRIVATE ${MYOGEN_EXTRA_DEFINES})
 
 # ---- the board image -----------------------------------------------------------
 add_executable(${IMAGE}
   "${BOARD_DIR}/startup.c"
   "${BOARD_DIR}/board.c"
+  ${MYOGEN_USER_SOURCES}
   $<TARGET_OBJECTS:myogen_core>)
 target_include_directories(${IMAGE} PRIVATE "${MYOGEN_GENERATED_DIR}" "${FW}/core")
 target_compile_options(${IMAGE} PRIVATE ${MYOGEN_COMMON_OPTIONS} ${MYOGEN_WARNINGS})
+target_compile_definitions(${IMAGE} PRIVATE ${MYOGEN_EXTRA_DEFINES})
+set_source_files_properties("${BOARD_DIR}/startup.c" "${BOARD_DIR}/board.c"
+  PROPERTIES COMPILE_OPTIONS "-Werror")
 set_target_properties(${IMAGE} PROPERTIES OUTPUT_NAME "${IMAGE}" SUFFIX ".elf")
 target_link_options(${IMAGE} PRIVATE
   "-T${BOARD_DIR}/${MYOGEN_BOARD}.ld"

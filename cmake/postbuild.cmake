@@ -47,7 +47,7 @@ if(BOARD STREQUAL "mk22")
   endif()
   if(_problem)
     file(REMOVE "${_bin}" "${_hex}" "${ELF}")
-    message(FATAL_ERROR "myogen: Flash Configuration Field check failed: ${_problem}. "
+    message(FATAL_ERROR "Flash Configuration Field check failed: ${_problem}. "
                         "Images removed. (Flash Configuration Field bytes 0x400-0x40F: ${_fcf})")
   endif()
   message(STATUS "${_name}: Flash Configuration Field OK (0x400-0x40F = ${_fcf}, FSEC 0xFE)")

@@ -85,13 +85,13 @@ def predictor(tmp_path_factory):
 @pytest.fixture(scope="module")
 def mk22(predictor, tmp_path_factory):
     root = tmp_path_factory.mktemp("mk22")
-    return build_firmware(predictor[0], root / "out", "mk22", build_dir=root / "build", generated_werror=True)
+    return build_firmware(predictor[0], root / "out", "mk22", build_dir=root / "build")
 
 
 @pytest.fixture(scope="module")
 def qemu_image(predictor, tmp_path_factory):
     root = tmp_path_factory.mktemp("qemu")
-    return build_firmware(predictor[0], root / "out", "qemu", build_dir=root / "build", generated_werror=True)
+    return build_firmware(predictor[0], root / "out", "qemu", build_dir=root / "build")
 
 
 def words(data: bytes, start: int, count: int) -> list[int]:

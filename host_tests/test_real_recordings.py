@@ -88,7 +88,7 @@ def test_qemu_image_on_a_real_stream_is_byte_identical(tmp_path, which):
     rec, fixed = _trained(_stream_path(which))
     frames = rec.emg.astype(np.int8)
     gen = write_generated(fixed, tmp_path / "gen")
-    elf = build_firmware(gen, tmp_path / "fw", "qemu", generated_werror=True)["elf"]
+    elf = build_firmware(gen, tmp_path / "fw", "qemu")["elf"]
     got = run_qemu(elf, frames)
     assert got.tobytes() == predict_stream(fixed, frames).tobytes()
 

@@ -10,8 +10,15 @@ toolchain::
     stack_usage(paths["su"])               # from -fstack-usage / -fcallgraph-info
 
 Everything a user can get wrong (a missing tool, a generated directory that
-does not compile, an image that would lock the MCU) raises
-:class:`~myogen.errors.MyogenError` with a message that says what happened.
+does not compile, a model trained at another rate than the board samples,
+an image that would lock the MCU) raises :class:`~myogen.errors.MyogenError`
+with a one-line message that says what happened; when the compiler or CMake
+fails, the message quotes its first error and names the file that keeps the
+whole log (under :func:`build_log_dir`, never deleted by myogen).
+
+The generated sources, ``firmware/core`` and the board ports are always
+compiled with ``-Wall -Wextra -Wconversion -Werror``; only a user's own
+``MYOGEN_USER_SOURCES`` keep their warnings non-fatal.
 """
 
 from __future__ import annotations
@@ -23,10 +30,11 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Iterable, Sequence, Union
 
-from .errors import MyogenError
+from .errors import MyogenError, ParameterError
 from .resources import data_dir
 
 BOARDS = ("mk22", "qemu")
@@ -45,6 +53,16 @@ MK22_CODE_START = 0x410
 BUILD_TOOLS = ("cmake", "arm-none-eabi-gcc", "arm-none-eabi-objcopy", "arm-none-eabi-size")
 QEMU_TOOLS = ("qemu-system-arm",)
 
+#: The files of a generated directory that a build needs.
+GENERATED_FILES = ("myogen.h", "myogen_model.h", "myogen.c")
+
+#: Optimisation levels the CMake project accepts as MYOGEN_OPT.
+OPT_LEVELS = ("-O0", "-O1", "-O2", "-O3", "-Os", "-Og")
+
+_DEFINE = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(=[^;\n\r]*)?")
+_BOARD_RATE = re.compile(r"^\s*#\s*define\s+MYOGEN_BOARD_FRAME_RATE_HZ\s+(\d+)[uU]?\s*$", re.M)
+_SAMPLE_RATE = re.compile(r"^\s*#\s*define\s+MYOGEN_SAMPLE_RATE_HZ\b(.*)$", re.M)
+_RATE_VALUE = re.compile(r"\(?\s*(\d+)\s*[uU]?[lL]{0,2}\s*\)?")
 _ERROR_TAIL_LINES = 60
 
 
@@ -68,6 +86,159 @@ def _tail(text: str, lines: int = _ERROR_TAIL_LINES) -> str:
     return "\n".join(rows[-lines:])
 
 
+# ---- what a build needs, checked before CMake runs ------------------------------
+
+
+def image_files(board: str) -> list[str]:
+    """The names :func:`build_firmware` writes into its ``out_dir`` for ``board``."""
+    suffixes = [".elf", ".bin", ".map", ".size.txt", ".su", ".ci"] + ([".hex"] if board == "mk22" else [])
+    return [f"myogen-{board}{suffix}" for suffix in suffixes]
+
+
+def check_generated_dir(generated_dir: Union[str, os.PathLike]) -> Path:
+    """The generated directory, resolved; refuses one without the files a build needs."""
+    generated = Path(generated_dir)
+    if not generated.is_dir():
+        what = "does not exist" if not generated.exists() else "is not a directory"
+        raise MyogenError(f"generated directory {generated} {what}")
+    for name in GENERATED_FILES:
+        if not (generated / name).is_file():
+            raise MyogenError(f"{generated} has no {name}: not a myogen generated directory")
+    return generated.resolve()
+
+
+def board_frame_rate(board: str) -> int | None:
+    """Frames per second a board samples at, or None for one without a frame timer (qemu).
+
+    Read from the board's own ``MYOGEN_BOARD_FRAME_RATE_HZ`` (its board.c),
+    which also drives its timer and its compile-time check of the model's rate.
+    """
+    if board not in BOARDS:
+        raise MyogenError(f"unknown board {board!r}: choose one of {', '.join(BOARDS)}")
+    source = data_dir("firmware") / "boards" / board / "board.c"
+    match = _BOARD_RATE.search(source.read_text())
+    return int(match.group(1)) if match else None
+
+
+def model_sample_rate(generated_dir: Union[str, os.PathLike]) -> int | None:
+    """``MYOGEN_SAMPLE_RATE_HZ`` of a generated ``myogen_model.h``; None when it has none."""
+    header = Path(generated_dir) / "myogen_model.h"
+    try:
+        text = header.read_text(errors="replace")
+    except OSError as exc:
+        raise MyogenError(f"cannot read {header}: {exc.strerror or exc}") from exc
+    match = _SAMPLE_RATE.search(text)
+    if match is None:
+        return None
+    value = match.group(1).split("/*")[0].split("//")[0].strip()
+    number = _RATE_VALUE.fullmatch(value)
+    if number is None or int(number.group(1)) == 0:
+        raise MyogenError(f"{header}: MYOGEN_SAMPLE_RATE_HZ is {value!r}, not a sample rate in Hz "
+                          "(regenerate the directory with myogen generate)")
+    return int(number.group(1))
+
+
+def check_sample_rate(generated_dir: Union[str, os.PathLike], board: str) -> None:
+    """Refuse to build a model for a board that samples at another rate than it was trained at."""
+    rate, board_rate = model_sample_rate(generated_dir), board_frame_rate(board)
+    if rate is None or board_rate is None or rate == board_rate:
+        return
+    raise MyogenError(
+        f"{Path(generated_dir) / 'myogen_model.h'}: the model was trained at {rate} Hz; the {board} "
+        f"board runs at {board_rate} Hz (retrain on {board_rate} Hz recordings, or build for qemu)"
+    )
+
+
+def check_define(define: str, option: str = "define") -> str:
+    """``NAME`` or ``NAME=VALUE`` for the C preprocessor; refuses anything else."""
+    if not _DEFINE.fullmatch(define):
+        raise ParameterError(f"{option} {define!r}: must be NAME or NAME=VALUE, NAME a C identifier, "
+                             "VALUE without ';' or line breaks")
+    return define
+
+
+# ---- running CMake, and what a failure says ------------------------------------------
+
+
+def build_log_dir() -> Path:
+    """Where the logs of failed builds are kept (myogen never deletes them)."""
+    return Path(tempfile.gettempdir()) / "myogen-build-logs"
+
+
+_GCC_ERROR = re.compile(r"^(?P<path>[^\s:][^:]*):(?P<pos>\d+(?::\d+)?): (?P<msg>(?:fatal )?error: .*)$")
+_LINK_ERROR = re.compile(r"undefined reference|will not fit in region|overflowed by|multiple definition"
+                         r"|cannot find|No such file")
+
+
+def first_error(log: str) -> str:
+    """The line of a compiler/linker/CMake log that says what went wrong first (directories dropped)."""
+    lines = [ln.rstrip() for ln in log.splitlines()]
+    for ln in lines:
+        m = _GCC_ERROR.match(ln.strip())
+        if m:
+            return f"{Path(m['path']).name}:{m['pos']}: {m['msg']}"
+    for ln in lines:
+        if "error:" in ln and not ln.lstrip().startswith("collect2"):
+            return ln.strip()
+    for ln in lines:
+        if _LINK_ERROR.search(ln):
+            return ln.strip()
+    for i, ln in enumerate(lines):
+        if ln.startswith("CMake Error"):
+            body = []
+            for follow in lines[i + 1:]:
+                if not follow.strip():
+                    if body:
+                        break
+                    continue
+                if not follow.startswith(" "):
+                    break
+                body.append(follow.strip())
+            return " ".join(body) or ln.strip()
+    rest = [ln.strip() for ln in lines if ln.strip()]
+    return rest[-1] if rest else "no output"
+
+
+def _keep_log(log: str, board: str) -> str:
+    """Write a failed build's log where it stays; its path (or why it could not be kept)."""
+    try:
+        folder = build_log_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=f"{board}-{time.strftime('%Y%m%d-%H%M%S')}-",
+                                    suffix=".log", dir=folder)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(log)
+        return f"full log: {name}"
+    except OSError as exc:
+        return f"the log could not be kept: {exc}"
+
+
+class _BuildLog:
+    """Every command of one build and its output; on failure kept in a file and summarised."""
+
+    def __init__(self, board: str, timeout: float):
+        self.board, self.timeout, self.text = board, timeout, []
+
+    def run(self, cmd: Sequence[str], what: str) -> str:
+        self.text.append("$ " + " ".join(cmd) + "\n")
+        try:
+            proc = subprocess.run(list(cmd), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  timeout=self.timeout)
+        except FileNotFoundError as exc:
+            raise MyogenError(f"{what} failed: {cmd[0]} not found ({exc})") from exc
+        except subprocess.TimeoutExpired as exc:
+            out = exc.stdout or ""
+            self.text.append(out.decode(errors="replace") if isinstance(out, bytes) else out)
+            raise MyogenError(f"{what} timed out after {self.timeout:.0f} s "
+                              f"({_keep_log(''.join(self.text), self.board)})") from exc
+        self.text.append(proc.stdout)
+        if proc.returncode != 0:
+            self.text.append(f"\n(exit status {proc.returncode})\n")
+            raise MyogenError(f"{what} failed: {first_error(proc.stdout)} "
+                              f"({_keep_log(''.join(self.text), self.board)})")
+        return proc.stdout
+
+
 def _run(cmd: Sequence[str], what: str, timeout: float) -> str:
     try:
         proc = subprocess.run(
@@ -89,7 +260,8 @@ def build_firmware(
     build_dir: Union[str, os.PathLike, None] = None,
     *,
     cmake_args: Sequence[str] = (),
-    generated_werror: bool = False,
+    opt: str | None = None,
+    defines: Sequence[str] = (),
     build_type: str = "Release",
     jobs: int | None = None,
     timeout: float = 600.0,
@@ -99,6 +271,11 @@ def build_firmware(
     ``board`` is ``"mk22"`` or ``"qemu"``. ``build_dir`` keeps CMake's build
     tree (default: a temporary directory, removed afterwards). ``cmake_args``
     are extra ``-D`` options for the CMake project (see ``cmake/CMakeLists.txt``).
+    ``opt`` replaces the build type's optimisation level (one of
+    :data:`OPT_LEVELS`) and ``defines`` (``NAME`` or ``NAME=VALUE``, e.g.
+    ``MYOGEN_PORTABLE``) are added to every source: both reach the CMake
+    project as ``MYOGEN_OPT`` and ``MYOGEN_EXTRA_DEFINES``. Every warning in
+    the generated code is an error.
 
     Returns the produced paths (all inside ``out_dir``): ``elf``, ``bin``,
     ``map``, ``size`` (arm-none-eabi-size output), ``su`` (every function's
@@ -107,21 +284,25 @@ def build_firmware(
     (holding ``compile_commands.json`` and the per-object ``.su``/``.ci``).
     For the MK22 the Flash Configuration Field is checked twice, by the CMake
     build itself and by :func:`check_fcf` here, before anything is copied.
-    Raises :class:`MyogenError` with the tail of CMake's/the compiler's output
-    when configuring or building fails.
+    Before CMake runs it refuses a generated directory that lacks a file, a
+    model whose ``MYOGEN_SAMPLE_RATE_HZ`` differs from the board's frame rate
+    (:func:`check_sample_rate`), a bad ``opt`` or define and missing tools.
+    When configuring or building fails it raises :class:`MyogenError` with
+    one line: the first error and the path of the kept log.
     """
     if board not in BOARDS:
         raise MyogenError(f"unknown board {board!r}: choose one of {', '.join(BOARDS)}")
+    generated = check_generated_dir(generated_dir)
+    check_sample_rate(generated, board)
+    if opt is not None and opt not in OPT_LEVELS:
+        raise ParameterError(f"optimisation level {opt!r}: choose one of {', '.join(OPT_LEVELS)}")
+    defines = [check_define(d) for d in defines]
     missing = missing_tools(BUILD_TOOLS)
     if missing:
         raise MyogenError(
             "cannot build firmware, missing on PATH: " + ", ".join(missing)
             + " (Debian/Ubuntu: apt-get install cmake gcc-arm-none-eabi libnewlib-arm-none-eabi)"
         )
-    generated = Path(generated_dir).resolve()
-    for name in ("myogen.h", "myogen.c"):
-        if not (generated / name).is_file():
-            raise MyogenError(f"{generated} has no {name}: not a myogen generated directory")
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     cmake_dir = data_dir("cmake")
@@ -134,6 +315,7 @@ def build_firmware(
     else:
         build = Path(build_dir).resolve()
         build.mkdir(parents=True, exist_ok=True)
+    log = _BuildLog(board, timeout)
     try:
         configure = [
             "cmake", "-S", str(cmake_dir), "-B", str(build),
@@ -142,17 +324,15 @@ def build_firmware(
             f"-DMYOGEN_FIRMWARE_DIR={firmware_dir}",
             f"-DMYOGEN_BOARD={board}",
             f"-DCMAKE_BUILD_TYPE={build_type}",
-            f"-DMYOGEN_GENERATED_WERROR={'ON' if generated_werror else 'OFF'}",
+            f"-DMYOGEN_OPT={opt or ''}",  # always given: a reused build tree forgets the last run's
+            f"-DMYOGEN_EXTRA_DEFINES={';'.join(defines)}",
         ]
         if not (build / "CMakeCache.txt").exists() and shutil.which("ninja"):
             configure += ["-G", "Ninja"]
         configure += list(cmake_args)
-        _run(configure, f"CMake configure ({board})", timeout)
-        _run(
-            ["cmake", "--build", str(build), "-j", str(jobs or os.cpu_count() or 2)],
-            f"firmware build ({board})",
-            timeout,
-        )
+        log.run(configure, f"configuring the {board} build")
+        log.run(["cmake", "--build", str(build), "-j", str(jobs or os.cpu_count() or 2)],
+                f"building the {board} image")
         image = f"myogen-{board}"
         if board == "mk22":  # CMake has checked it; check again before anything is copied out
             check_fcf(build / f"{image}.bin")

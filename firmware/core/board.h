@@ -14,7 +14,7 @@
  *     if (board_init() < 0) board_exit(BOARD_EXIT_INIT);
  *     myogen_init(&state);
  *     for (;;) {
- *         board_wait_frame_tick();              returns when the next 200 Hz tick is due
+ *         board_wait_frame_tick();              returns when the next frame is due
  *         rc = board_read_frame(frame);         1 frame read / 0 end of stream / <0 error
  *         if (rc <= 0) break;
  *         myogen_step(&state, frame, &result);
@@ -40,15 +40,19 @@ extern "C" {
 #define BOARD_EXIT_READ  2 /* board_read_frame() failed (QEMU: I/O error, partial last frame) */
 #define BOARD_EXIT_WRITE 3 /* board_write_result() or the final flush failed */
 
-/* Frame rate of the Myo armband's EMG stream. */
-#define BOARD_FRAME_RATE_HZ 200u
-
 /* Bring up clocks, the frame timer, the EMG source and the result sink.
  * Returns 0 on success, a negative value on failure. */
 int board_init(void);
 
 /* Return when the next frame is due (MK22: the next 200 Hz SysTick tick).
- * A board that is fed by its source (QEMU: a file) returns at once. */
+ * A board that is fed by its source (QEMU: a file) returns at once.
+ *
+ * A board that samples in real time defines MYOGEN_BOARD_FRAME_RATE_HZ in
+ * its board.c and refuses, with #error, a model whose MYOGEN_SAMPLE_RATE_HZ
+ * (from the generated myogen_model.h) differs: the envelope filter is
+ * designed for the rate the model was trained at. myogen's build reads the
+ * same define to refuse such a build before compiling. The rate is not
+ * defined here: this header is compiled identically for every board. */
 void board_wait_frame_tick(void);
 
 /* Fill emg[0..MYOGEN_CHANNELS-1] with the next raw int8 frame.

@@ -38,9 +38,19 @@
 #define SYST_CSR_TICKINT   (1u << 1)
 #define SYST_CSR_CLKSOURCE (1u << 2) /* processor clock */
 
-#define MK22_SYSTICK_RELOAD ((SYSTEM_CORE_CLOCK / BOARD_FRAME_RATE_HZ) - 1u)
+/* The MK22 runs the predictor in real time on the Myo armband's EMG frames,
+ * 200 per second; myogen.firmware reads this line (board_frame_rate). */
+#define MYOGEN_BOARD_FRAME_RATE_HZ 200u
+
+/* The envelope filter was designed for the rate the model was trained at:
+ * built into an image sampling at another rate it would filter wrongly. */
+#if defined(MYOGEN_SAMPLE_RATE_HZ) && (MYOGEN_SAMPLE_RATE_HZ != MYOGEN_BOARD_FRAME_RATE_HZ)
+#error "the model was trained at MYOGEN_SAMPLE_RATE_HZ (myogen_model.h), the mk22 board samples at 200 Hz: retrain on 200 Hz recordings"
+#endif
+
+#define MK22_SYSTICK_RELOAD ((SYSTEM_CORE_CLOCK / MYOGEN_BOARD_FRAME_RATE_HZ) - 1u)
 #if MK22_SYSTICK_RELOAD > 0xFFFFFFu
-#error "SYSTEM_CORE_CLOCK / 200 does not fit SysTick's 24-bit reload register"
+#error "SYSTEM_CORE_CLOCK / MYOGEN_BOARD_FRAME_RATE_HZ does not fit SysTick's 24-bit reload register"
 #endif
 
 volatile uint32_t mk22_tick_count;     /* SysTick ticks since board_init() */
@@ -104,15 +114,15 @@ __attribute__((weak)) int board_read_frame(int8_t emg[MYOGEN_CHANNELS])
 {
     static uint32_t frame;
     static uint32_t lcg = 12345u;
-    uint32_t phase = frame % BOARD_FRAME_RATE_HZ;
-    uint32_t period = frame / BOARD_FRAME_RATE_HZ;
+    uint32_t phase = frame % MYOGEN_BOARD_FRAME_RATE_HZ;
+    uint32_t period = frame / MYOGEN_BOARD_FRAME_RATE_HZ;
     unsigned i;
 
     for (i = 0u; i < (unsigned)MYOGEN_CHANNELS; i++) {
         int32_t amplitude = 4;
         int32_t v;
         lcg = lcg * 1664525u + 1013904223u;
-        if (phase >= BOARD_FRAME_RATE_HZ / 2u) {
+        if (phase >= MYOGEN_BOARD_FRAME_RATE_HZ / 2u) {
             uint32_t active = period % (uint32_t)MYOGEN_CHANNELS;
             amplitude = (i == active || i == (active + 1u) % (uint32_t)MYOGEN_CHANNELS) ? 100 : 20;
         }

@@ -19,7 +19,10 @@
  * cannot be opened; 2 read error or a partial last frame; 3 write error;
  * 0x80 + exception number on an unexpected fault.
  *
- * No frame timer: the stream runs as fast as the emulator goes.
+ * No frame timer: the stream runs as fast as the emulator goes. So this
+ * board has no frame rate of its own (no MYOGEN_BOARD_FRAME_RATE_HZ): it
+ * replays a recording at whatever rate the model was trained at, which is
+ * what verify and predict need to check bit-exactness on any model.
  */
 #include <stddef.h>
 #include <stdint.h>
