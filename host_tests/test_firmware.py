@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
+import shutil
 import struct
 import subprocess
 import sys
@@ -22,13 +24,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from myogen import firmware
 from myogen.errors import MyogenError
 from myogen.firmware import (
     BUILD_TOOLS,
     QEMU_TOOLS,
+    board_frame_rate,
     build_firmware,
+    build_log_dir,
     check_fcf,
+    first_error,
+    image_files,
     missing_tools,
+    model_sample_rate,
     size_report,
     stack_usage,
 )
@@ -37,6 +45,7 @@ from myogen.qemu import RESULT_DTYPE, qemu_command, run_qemu
 from myogen.quantize import quantize
 from myogen.reference import predict_stream
 
+from badinput import run_cli
 from synthetic import make_model
 
 REPO = Path(__file__).resolve().parent.parent
@@ -249,14 +258,175 @@ def test_cmake_build_fails_when_fsec_is_wrong(predictor, tmp_path):
 
 @needs_build
 def test_build_reports_compiler_errors(tmp_path):
+    """One line: the compiler's first error (file:line, no directories) and the kept log's path."""
     gen, _ = real_predictor(tmp_path / "gen")
     (gen / "myogen.c").write_text((gen / "myogen.c").read_text().replace("out->gesture = gesture;", "out->gesture = gesture oops;"))
-    with pytest.raises(MyogenError, match="oops|error"):
+    with pytest.raises(MyogenError) as err:
         build_firmware(gen, tmp_path / "out", "qemu")
+    message = str(err.value)
+    assert "\n" not in message
+    match = re.fullmatch(r"building the qemu image failed: myogen\.c:(\d+):\d+: error: expected ';' before 'oops' "
+                         r"\(full log: (\S+)\)", message)
+    assert match, message
+    line = int(match.group(1))
+    assert "oops" in (gen / "myogen.c").read_text().splitlines()[line - 1]
+    log = Path(match.group(2))
+    assert log.parent == build_log_dir() and log.is_file()
+    text = log.read_text()
+    assert str(gen / "myogen.c") in text and "oops" in text and "$ cmake -S" in text
+    assert not (tmp_path / "out").exists()  # a failed build creates no output directory
     with pytest.raises(MyogenError, match="not a myogen generated directory"):
         build_firmware(tmp_path, tmp_path / "out", "qemu")
     with pytest.raises(MyogenError, match="unknown board"):
         build_firmware(gen, tmp_path / "out", "stm32")
+
+
+@needs_build
+def test_configure_errors_are_one_line_too(predictor, tmp_path):
+    with pytest.raises(MyogenError) as err:
+        build_firmware(predictor[0], tmp_path / "out", "qemu", cmake_args=["-DMYOGEN_EXTRA_DEFINES=1BAD"])
+    assert re.fullmatch(r"configuring the qemu build failed: MYOGEN_EXTRA_DEFINES: '1BAD' is not NAME or "
+                        r"NAME=VALUE \(full log: \S+\.log\)", str(err.value)), str(err.value)
+    with pytest.raises(MyogenError, match="optimisation level '-O9'"):
+        build_firmware(predictor[0], tmp_path / "out", "qemu", opt="-O9")
+    with pytest.raises(MyogenError, match="define '1BAD'"):
+        build_firmware(predictor[0], tmp_path / "out", "qemu", defines=["1BAD"])
+
+
+def test_first_error_picks_the_line_that_explains():
+    gcc = ("[1/4] Building C object x.o\nFAILED: x.o\narm-none-eabi-gcc -Werror -c /a/b/gen/myogen.c\n"
+           "In file included from /a/b/gen/myogen.c:11:\n"
+           "/a/b/gen/myogen_model.h:57:1: error: static assertion failed: \"channel count\"\n"
+           "/a/b/gen/myogen.c:90:3: error: later error\nninja: build stopped\n")
+    assert first_error(gcc) == 'myogen_model.h:57:1: error: static assertion failed: "channel count"'
+    ld = ("/usr/bin/arm-none-eabi-ld: myogen-qemu.elf section `.bss' will not fit in region `RAM'\n"
+          "/usr/bin/arm-none-eabi-ld: region `RAM' overflowed by 12 bytes\n"
+          "collect2: error: ld returned 1 exit status\n")
+    assert first_error(ld).endswith("section `.bss' will not fit in region `RAM'")
+    cmake = ("-- Configuring\nCMake Error at CMakeLists.txt:50 (message):\n  MYOGEN_BOARD must be mk22 or qemu,\n"
+             "  not 'x'\n\n\n-- Configuring incomplete, errors occurred!\n")
+    assert first_error(cmake) == "MYOGEN_BOARD must be mk22 or qemu, not 'x'"
+    assert first_error("something\nwent wrong\n\n") == "went wrong"
+    assert first_error("") == "no output"
+
+
+@needs_build
+def test_generated_code_and_our_sources_compile_with_werror(mk22, qemu_image):
+    """-Werror on the generated code, firmware/core and the board ports, for both boards."""
+    for paths in (mk22, qemu_image):
+        entries = json.loads((Path(paths["build_dir"]) / "compile_commands.json").read_text())
+        commands = {Path(e["file"]).name: e["command"].split() for e in entries}
+        assert set(commands) == {"myogen.c", "app.c", "board.c", "startup.c"}
+        for name, flags in commands.items():
+            for flag in ("-Wall", "-Wextra", "-Wconversion", "-Werror"):
+                assert flag in flags, (name, flag)
+
+
+@needs_build
+def test_user_sources_keep_warnings_non_fatal(predictor, tmp_path):
+    user = tmp_path / "my_board.c"
+    user.write_text('#include "board.h"\nint my_board_spare(void);\nint my_board_spare(void) { int unused = 1; return 0; }\n')
+    paths = build_firmware(predictor[0], tmp_path / "out", "mk22", build_dir=tmp_path / "build",
+                           cmake_args=[f"-DMYOGEN_USER_SOURCES={user}"])
+    entries = json.loads((tmp_path / "build" / "compile_commands.json").read_text())
+    flags = next(e["command"].split() for e in entries if Path(e["file"]).name == "my_board.c")
+    assert "-Wall" in flags and "-Werror" not in flags
+    check_fcf(paths["bin"])
+
+
+@needs_build
+def test_opt_and_defines_reach_every_source(predictor, tmp_path):
+    build_firmware(predictor[0], tmp_path / "out", "qemu", build_dir=tmp_path / "build", opt="-O0",
+                   defines=["MYOGEN_PORTABLE", "MY_FLAG=3"])
+    entries = json.loads((tmp_path / "build" / "compile_commands.json").read_text())
+    for e in entries:
+        flags = e["command"].split()
+        assert "-O0" in flags and "-O2" not in flags, e["file"]
+        assert "-DMYOGEN_PORTABLE" in flags and "-DMY_FLAG=3" in flags, e["file"]
+    # the same build tree, rebuilt without them, forgets them
+    build_firmware(predictor[0], tmp_path / "out", "qemu", build_dir=tmp_path / "build")
+    entries = json.loads((tmp_path / "build" / "compile_commands.json").read_text())
+    for e in entries:
+        flags = e["command"].split()
+        assert "-O2" in flags and "-O0" not in flags and "-DMYOGEN_PORTABLE" not in flags, e["file"]
+
+
+def test_board_frame_rates():
+    """The MK22 samples at the Myo's 200 Hz (its SysTick, see test_mk22_startup_in_emulation);
+    the QEMU board replays a file and has no rate of its own."""
+    assert board_frame_rate("mk22") == 200
+    assert board_frame_rate("qemu") is None
+    with pytest.raises(MyogenError, match="unknown board"):
+        board_frame_rate("stm32")
+
+
+def _with_sample_rate(gen: Path, value: str) -> None:
+    header = gen / "myogen_model.h"
+    header.write_text(header.read_text().replace(
+        "#define MYOGEN_CHANNELS", f"#define MYOGEN_SAMPLE_RATE_HZ {value}\n#define MYOGEN_CHANNELS", 1))
+
+
+def test_model_sample_rate_is_read_from_the_header(predictor, tmp_path):
+    gen = Path(shutil.copytree(predictor[0], tmp_path / "gen"))
+    assert model_sample_rate(gen) is None  # a header from before the rate was recorded
+    for text, rate in (("100", 100), ("200u", 200), ("(1000U) /* Hz */", 1000)):
+        shutil.copyfile(predictor[0] / "myogen_model.h", gen / "myogen_model.h")
+        _with_sample_rate(gen, text)
+        assert model_sample_rate(gen) == rate
+    for bad in ("0", "fast", "200.5"):
+        shutil.copyfile(predictor[0] / "myogen_model.h", gen / "myogen_model.h")
+        _with_sample_rate(gen, bad)
+        with pytest.raises(MyogenError, match="MYOGEN_SAMPLE_RATE_HZ"):
+            model_sample_rate(gen)
+
+
+@needs_build
+def test_sample_rate_is_checked_at_build_time(predictor, tmp_path, monkeypatch):
+    gen = Path(shutil.copytree(predictor[0], tmp_path / "gen"))
+    _with_sample_rate(gen, "100")
+    with pytest.raises(MyogenError, match=r"myogen_model.h: the model was trained at 100 Hz; "
+                                          r"the mk22 board runs at 200 Hz"):
+        build_firmware(gen, tmp_path / "out", "mk22")
+    assert not (tmp_path / "out").exists()
+    build_firmware(gen, tmp_path / "out", "qemu")  # replays a file: any rate
+    # the image's own check, for builds that do not go through Python (plain CMake)
+    monkeypatch.setattr(firmware, "check_sample_rate", lambda *args: None)
+    with pytest.raises(MyogenError, match=r"board\.c:\d+:\d+: error: #error \"the model was trained at "
+                                          r"MYOGEN_SAMPLE_RATE_HZ .*200 Hz"):
+        build_firmware(gen, tmp_path / "out2", "mk22")
+    monkeypatch.undo()
+    shutil.copyfile(predictor[0] / "myogen_model.h", gen / "myogen_model.h")
+    _with_sample_rate(gen, "200u")
+    paths = build_firmware(gen, tmp_path / "out3", "mk22")
+    check_fcf(paths["bin"])
+
+
+@needs_build
+def test_build_writes_exactly_its_image_files(mk22, qemu_image):
+    for board, paths in (("mk22", mk22), ("qemu", qemu_image)):
+        written = {Path(p).name for k, p in paths.items() if k != "build_dir"}
+        assert written == set(image_files(board))
+
+
+@needs_build
+def test_cli_build_force_replaces_only_the_images(predictor, tmp_path):
+    out = tmp_path / "fw"
+    first = run_cli("build", predictor[0], "--board", "qemu", "--out", out)
+    assert first.exit_code == 0, first.output
+    (out / "notes.txt").write_text("mine")
+    (out / "myogen-qemu.elf").write_bytes(b"stale")
+    again = run_cli("build", predictor[0], "--board", "qemu", "--out", out)
+    assert again.exit_code == 2 and "myogen-qemu.elf" in again.output
+    assert (out / "myogen-qemu.elf").read_bytes() == b"stale"
+    forced = run_cli("build", predictor[0], "--board", "qemu", "--out", out, "--force", "--opt", "-O0",
+                     "--define", "MYOGEN_PORTABLE")
+    assert forced.exit_code == 0, forced.output
+    assert (out / "myogen-qemu.elf").read_bytes()[:4] == b"\x7fELF"
+    assert (out / "notes.txt").read_text() == "mine"
+    frames = stream(600)
+    assert (run_qemu(out / "myogen-qemu.elf", frames) == predictor[1](frames)).all()
+    # the mk22 images are other files: building them needs no --force
+    assert run_cli("build", predictor[0], "--board", "mk22", "--out", out).exit_code == 0
 
 
 @needs_build

@@ -25,6 +25,7 @@ import numpy as np
 
 from . import __version__
 from .errors import MyogenError, ParameterError
+from .firmware import OPT_LEVELS
 from .gestures import parse_gesture_list
 
 FORMAT_CHOICES = ("auto", "myo-readings", "cote-allard", "libemg", "csv", "npz")
@@ -520,21 +521,48 @@ def generate(model_dir, out_dir, force, accumulator):
 @click.option("--board", type=click.Choice(["mk22", "qemu"]), default="mk22", show_default=True)
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
               help="Where the images go (default: GENERATED_DIR/../firmware).")
+@click.option("--force", is_flag=True, help="Replace the board's images if --out already holds them.")
+@click.option("--opt", type=click.Choice(OPT_LEVELS), default=None,
+              help="Optimisation level instead of the default -O2.")
+@click.option("--define", "defines", multiple=True, metavar="NAME[=VALUE]",
+              help="Preprocessor definition for every source (repeatable), e.g. --define MYOGEN_PORTABLE.")
 @user_errors
-def build(generated_dir, board, out_dir):
-    """Build a firmware image from a generated directory with arm-none-eabi-gcc."""
-    from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
+def build(generated_dir, board, out_dir, force, opt, defines):
+    """Build a firmware image from a generated directory with arm-none-eabi-gcc.
 
-    missing = missing_tools(BUILD_TOOLS)
-    if missing:
-        raise MyogenError(f"{', '.join(missing)} not found (apt-get install --no-install-recommends "
-                          "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)")
+    Every warning in the generated code is an error. A failed build prints
+    its first error and the path of the kept log; nothing in --out changes.
+    """
+    from .firmware import build_firmware, check_define, check_generated_dir, check_sample_rate, size_report
+
+    check_generated_dir(generated_dir)
     out_dir = out_dir or generated_dir.resolve().parent / "firmware"
-    paths = build_firmware(generated_dir, out_dir, board)
+    _check_build_out(out_dir, board, force)
+    defines = [check_define(d, "--define") for d in defines]
+    check_sample_rate(generated_dir, board)
+    paths = build_firmware(generated_dir, out_dir, board, opt=opt, defines=defines)
     size = size_report(Path(paths["elf"]))
     for kind, p in sorted(paths.items()):
         click.echo(f"{kind}: {p}")
     click.echo(f"flash {size['flash']} B, RAM {size['ram']} B")
+
+
+def _check_build_out(out_dir: Path, board: str, force: bool) -> None:
+    """Refuse an --out that cannot take the images, or that holds them already without --force."""
+    from .firmware import image_files
+
+    existing = out_dir
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ParameterError(f"--out {out_dir}: {existing} is not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ParameterError(f"--out {out_dir}: {existing} is not writable")
+    if existing == out_dir and not force:
+        present = [name for name in image_files(board) if os.path.lexists(out_dir / name)]
+        if present:
+            raise ParameterError(f"--out {out_dir} already holds {present[0]} (use --force to replace "
+                                 f"the {board} images)")
 
 
 @main.command()

@@ -304,7 +304,6 @@ def build_firmware(
             + " (Debian/Ubuntu: apt-get install cmake gcc-arm-none-eabi libnewlib-arm-none-eabi)"
         )
     out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
     cmake_dir = data_dir("cmake")
     firmware_dir = data_dir("firmware")
 
@@ -342,6 +341,7 @@ def build_firmware(
         if board == "mk22":
             suffixes["hex"] = ".hex"
         paths: dict = {}
+        out.mkdir(parents=True, exist_ok=True)  # only now: a failed build leaves no empty --out behind
         for key, suffix in suffixes.items():
             src = build / f"{image}{suffix}"
             if not src.is_file():
