@@ -282,6 +282,18 @@ def test_build_reports_compiler_errors(tmp_path):
 
 
 @needs_build
+def test_build_failure_when_the_log_cannot_be_kept(predictor, tmp_path, monkeypatch):
+    gen = Path(shutil.copytree(predictor[0], tmp_path / "gen"))
+    (gen / "myogen.c").write_text((gen / "myogen.c").read_text() + "\n#error deliberately broken\n")
+    (tmp_path / "file").write_text("")
+    monkeypatch.setattr(firmware, "build_log_dir", lambda: tmp_path / "file" / "logs")
+    with pytest.raises(MyogenError) as err:
+        build_firmware(gen, tmp_path / "out", "qemu")
+    assert re.fullmatch(r"building the qemu image failed: myogen\.c:\d+:\d+: error: #error deliberately broken "
+                        r"\(the log could not be kept: .*\)", str(err.value)), str(err.value)
+
+
+@needs_build
 def test_configure_errors_are_one_line_too(predictor, tmp_path):
     with pytest.raises(MyogenError) as err:
         build_firmware(predictor[0], tmp_path / "out", "qemu", cmake_args=["-DMYOGEN_EXTRA_DEFINES=1BAD"])
