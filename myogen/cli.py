@@ -533,13 +533,13 @@ def build(generated_dir, board, out_dir, force, opt, defines):
     Every warning in the generated code is an error. A failed build prints
     its first error and the path of the kept log; nothing in --out changes.
     """
-    from .firmware import build_firmware, check_define, check_generated_dir, check_sample_rate, size_report
+    from .firmware import build_firmware, check_define, check_generated_dir, size_report
 
     check_generated_dir(generated_dir)
     out_dir = out_dir or generated_dir.resolve().parent / "firmware"
     _check_build_out(out_dir, board, force)
     defines = [check_define(d, "--define") for d in defines]
-    check_sample_rate(generated_dir, board)
+    # build_firmware checks the model's sample rate against the board's, then the tools, before CMake
     paths = build_firmware(generated_dir, out_dir, board, opt=opt, defines=defines)
     size = size_report(Path(paths["elf"]))
     for kind, p in sorted(paths.items()):
