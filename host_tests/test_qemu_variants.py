@@ -33,6 +33,9 @@ checks it, from the same predicates the template uses):
   FixedModel; the reference follows it);
 * the rest gate on and off.
 
+A few of the header layouts (channel counts, M > 16, no rest gate) are also
+built into the MK22 image, whose board code includes the header too.
+
 Each image takes well under a second to build and run (a shared CMake build
 tree, reconfigured per variant); the whole file runs in about a minute on
 two cores. Skips only when arm-none-eabi-gcc, CMake or QEMU is missing.
@@ -49,7 +52,7 @@ import pytest
 
 from myogen.codegen import write_generated
 from myogen.envelope import LowpassDesign
-from myogen.firmware import BUILD_TOOLS, QEMU_TOOLS, build_firmware, missing_tools
+from myogen.firmware import BUILD_TOOLS, QEMU_TOOLS, build_firmware, check_fcf, missing_tools
 from myogen.importers import demo_path, load
 from myogen.model import Model
 from myogen.normalization import normalize
@@ -59,7 +62,9 @@ from myogen.qemu import run_qemu
 from myogen.quantize import FixedModel, quantize
 from myogen.reference import predict_stream
 
-_missing = missing_tools(BUILD_TOOLS) + missing_tools(QEMU_TOOLS)
+_missing_build = missing_tools(BUILD_TOOLS)
+_missing = _missing_build + missing_tools(QEMU_TOOLS)
+needs_build = pytest.mark.skipif(bool(_missing_build), reason="missing on PATH: " + ", ".join(_missing_build))
 needs_qemu = pytest.mark.skipif(bool(_missing), reason="missing on PATH: " + ", ".join(_missing))
 
 
@@ -278,6 +283,7 @@ def test_the_variants_cover_every_path(demo):
                if not any(all(t.get(k) == val for k, val in need.items()) for t in taken)]
     assert not missing, f"no variant takes {missing}"
     assert len({v.name for v in VARIANTS}) == len(VARIANTS)
+    assert len(MK22_LAYOUTS) == 8  # every name listed there is a variant
 
 
 # ---- the runs -----------------------------------------------------------------------------
@@ -304,3 +310,18 @@ def test_variant_is_bit_exact_on_qemu(variant, demo, frames, build_tree, tmp_pat
     if fixed.gate_enabled:
         resting = expected["prototype"] == 0xFFFF
         assert resting.any() and not resting.all()
+
+
+MK22_LAYOUTS = [v for v in VARIANTS if v.name in (
+    "euclidean-none-4ch", "euclidean-l1-5ch", "manhattan-l2-12ch-M20", "chebyshev-max-16ch",
+    "chebyshev-max-M33", "euclidean-l1-acc64-M18", "no-rest-gate", "O0-euclidean-none-16ch")]
+
+
+@needs_build
+@pytest.mark.parametrize("variant", MK22_LAYOUTS, ids=[v.name for v in MK22_LAYOUTS])
+def test_variant_builds_for_the_mk22_with_werror(variant, demo, tmp_path):
+    """The MK22's board code includes the header too: every layout of it must compile there, warning-free."""
+    generated = write_generated(variant_fixed(variant, demo[1]), tmp_path / "generated")
+    image = build_firmware(generated, tmp_path / "fw", "mk22", opt=variant.opt,
+                           defines=["MYOGEN_PORTABLE"] if variant.portable else [])
+    check_fcf(image["bin"])
