@@ -2,8 +2,9 @@
 
 Exit status: 0 success, 2 bad usage or bad input (one line on stderr, no
 traceback), 1 internal failure, and for ``verify`` 1 when any frame differs.
-Output directories and files are written atomically: a failed run leaves
-nothing half-written and an existing output is replaced only with --force.
+Outputs are written through :mod:`myogen.outputs`: atomically (a failed,
+interrupted or terminated run leaves nothing half-written), never over an
+input, and an existing output is replaced only with --force.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ import functools
 import json
 import os
 import re
-import shutil
 import sys
 import tempfile
 import time
@@ -26,6 +26,7 @@ import numpy as np
 from . import __version__
 from .errors import MyogenError, ParameterError
 from .gestures import parse_gesture_list
+from .outputs import FORCE_HELP, StagedDir, StagedFile, Terminated, check_dir_output, signals_clean_up
 
 FORMAT_CHOICES = ("auto", "myo-readings", "cote-allard", "libemg", "csv", "npz")
 
@@ -59,9 +60,12 @@ def user_errors(fn):
         old = warnings.showwarning
         warnings.showwarning = show
         try:
-            return fn(*args, **kwargs)
+            with signals_clean_up():  # SIGTERM unwinds like Ctrl-C: staging outputs are removed
+                return fn(*args, **kwargs)
         except MyogenError as exc:
             _fail(str(exc))
+        except Terminated:
+            _fail("terminated", 143)
         except KeyboardInterrupt:
             _fail("interrupted", 130)
         finally:
@@ -204,44 +208,11 @@ def _provenance(rec, paths) -> dict:
     }
 
 
-class AtomicDir:
-    """Build a directory beside its destination, move it into place at the end."""
-
-    def __init__(self, dest: Path, force: bool, option: str = "--out"):
-        self.dest = dest
-        if dest.exists() and not force:
-            raise ParameterError(f"{option} {dest} already exists (use --force to replace it)")
-        if dest.exists() and not dest.is_dir():
-            raise ParameterError(f"{option} {dest} exists and is not a directory")
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}-", dir=dest.parent))
-
-    def commit(self) -> None:
-        if self.dest.exists():
-            old = self.dest.with_name(f".{self.dest.name}-old-{os.getpid()}")
-            os.replace(self.dest, old)
-            os.replace(self.tmp, self.dest)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self.tmp, self.dest)
-
-    def discard(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
-
-
-def _write_file_atomic(path: Path, text: str, force: bool, option: str) -> None:
-    if path.exists() and not force:
-        raise ParameterError(f"{option} {path} already exists (use --force to replace it)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+def _staged_file(path: Path, force: bool, option: str, inputs) -> StagedFile:
+    """Check and stage a file output before the work; discarded when the command ends without writing it."""
+    staged = StagedFile(path, force, option, inputs)
+    click.get_current_context().call_on_close(staged.discard)
+    return staged
 
 
 def _pct(v) -> str:
@@ -276,7 +247,7 @@ def main():
 @click.argument("sources", nargs=-1, type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
               help="Model directory to write (model.json, generated/, firmware/).")
-@click.option("--force", is_flag=True, help="Replace --out if it exists.")
+@click.option("--force", is_flag=True, help="Replace --out if it exists. " + FORCE_HELP)
 @click.option("--no-firmware", is_flag=True, help="Skip the arm-none-eabi build even if the toolchain is there.")
 @click.option("--no-cv", is_flag=True, help="Skip the cross-validation (faster; no accuracy printed).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
@@ -291,13 +262,14 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     (float and fixed-point) and a summary of what was written.
     """
     from .codegen import write_generated
+    from .importers import demo_path
     from .pipeline import REDUCTION_OF_METHOD, evaluate, extract_features, fit_model
     from .quantize import quantize
 
     progress = Progress(quiet)
     config = _config(**kw)
-    staging = AtomicDir(out_dir, force)
-    try:
+    # claimed (and proved writable) before the long work; discarded on any failure
+    with StagedDir(out_dir, force, "--out", [("the source", p) for p in (sources or [demo_path()])]) as staging:
         rec, paths = _load(sources, fmt, gestures, progress)
         feats = extract_features(rec, config)
         progress(f"{len(feats.labels)} training frames after a {config.settle:g} s settle trim at "
@@ -318,13 +290,10 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         fixed = quantize(model)
         for note in fixed.notes:
             progress(f"quantiser: {note}")
-        (staging.tmp / "model.json").write_text(model.to_json())
-        write_generated(fixed, staging.tmp / "generated")
-        firmware = _maybe_build_firmware(staging.tmp, no_firmware, progress)
-        staging.commit()
-    except BaseException:
-        staging.discard()
-        raise
+        with staging.writing():
+            staging.write_text("model.json", model.to_json())
+            write_generated(fixed, staging.path / "generated")
+            firmware = _maybe_build_firmware(staging.path, no_firmware, progress)
     progress.close()
     summary = {
         "model": str(out_dir / "model.json"),
@@ -385,7 +354,7 @@ def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
               help="Comma-separated methods to compare.")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None,
               help="Also write the full results (per fold, confusion matrices, every parameter) as JSON.")
-@click.option("--force", is_flag=True, help="Replace --json if it exists.")
+@click.option("--force", is_flag=True, help="Replace --json if it exists (never a file the command reads).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @data_options
 @model_options
@@ -412,8 +381,8 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     config.k, config.weighting = k, weighting
     config.check()
     method_list = tuple(m.strip() for m in methods.split(",") if m.strip())
-    if json_path is not None and json_path.exists() and not force:
-        raise ParameterError(f"--json {json_path} already exists (use --force to replace it)")
+    if json_path is not None:
+        json_out = _staged_file(json_path, force, "--json", [("the source", p) for p in sources])
     rec, paths = _load(sources, fmt, gestures, progress)
     feats = extract_features(rec, config)
     t0 = time.monotonic()
@@ -435,7 +404,7 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
             click.echo(f"{name:<24}{_pct(c['accuracy_k1']):>8}{_pct(c['best_accuracy']):>8}{c['best_k']:>8}"
                        f"{sweep['relative_k'][c['best_k'] - 1]:>9.4f}")
     if json_path is not None:
-        _write_file_atomic(json_path, json.dumps(result, indent=1, sort_keys=True) + "\n", True, "--json")
+        json_out.write(json.dumps(result, indent=1, sort_keys=True) + "\n")
         progress(f"wrote {json_path}")
 
 
@@ -465,7 +434,7 @@ def _stream(source: Path, fmt: str):
 @click.argument("source", type=click.Path(path_type=Path))
 @click.option("--csv", "csv_path", required=True, type=click.Path(path_type=Path), help="CSV file to write.")
 @click.option("--format", "fmt", type=click.Choice(FORMAT_CHOICES), default="auto", show_default=True)
-@click.option("--force", is_flag=True, help="Replace --csv if it exists.")
+@click.option("--force", is_flag=True, help="Replace --csv if it exists (never a file the command reads).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @user_errors
 def predict(model_dir, source, csv_path, fmt, force, quiet):
@@ -480,8 +449,9 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
     from .reference import predict_stream
 
     fixed = _fixed_model_for(model_dir)
-    if csv_path.exists() and not force:
-        raise ParameterError(f"--csv {csv_path} already exists (use --force to replace it)")
+    inputs = [("the source", source), ("the model", model_dir / "model.json"),
+              ("the model", model_dir / "generated" / "fixed_model.json")]
+    csv_out = _staged_file(csv_path, force, "--csv", inputs)
     progress = Progress(quiet)
     _, frames = _stream(source, fmt)
     progress(f"running {len(frames)} frames through the fixed-point reference")
@@ -489,7 +459,7 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
     names = np.asarray(fixed.gestures)
     rows = ["gesture,scale_q15"]
     rows += [f"{g},{s}" for g, s in zip(names[results["gesture"]], results["scale_q15"])]
-    _write_file_atomic(csv_path, "\n".join(rows) + "\n", force, "--csv")
+    csv_out.write("\n".join(rows) + "\n")
     counts = {g: int(c) for g, c in zip(fixed.gestures, np.bincount(results["gesture"], minlength=len(names)))}
     click.echo(f"{len(results)} frames -> {csv_path}: " + ", ".join(f"{g} {c}" for g, c in counts.items()))
 
@@ -497,7 +467,7 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
 @main.command()
 @click.argument("model_dir", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="Directory for the C files.")
-@click.option("--force", is_flag=True, help="Replace --out if it exists.")
+@click.option("--force", is_flag=True, help="Replace --out if it exists. " + FORCE_HELP)
 @click.option("--accumulator", type=click.Choice(["auto", "32", "64"]), default="auto", show_default=True,
               help="Distance accumulator width: auto takes 32 bits when the proved bound allows.")
 @user_errors
@@ -507,10 +477,10 @@ def generate(model_dir, out_dir, force, accumulator):
     from .model import load_model
     from .quantize import quantize
 
-    if out_dir.exists() and not force:
-        raise ParameterError(f"--out {out_dir} already exists (use --force to replace it)")
+    inputs = [("the model", model_dir if model_dir.is_file() else model_dir / "model.json")]
+    check_dir_output(out_dir, force, "--out", inputs)
     fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator))
-    write_generated(fixed, out_dir)
+    write_generated(fixed, out_dir, force=force, option="--out", inputs=inputs)
     click.echo(f"generated {out_dir}: {fixed.n_prototypes} prototypes, feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance (bound {fixed.distance_bound})")
 
@@ -520,17 +490,21 @@ def generate(model_dir, out_dir, force, accumulator):
 @click.option("--board", type=click.Choice(["mk22", "qemu"]), default="mk22", show_default=True)
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
               help="Where the images go (default: GENERATED_DIR/../firmware).")
+@click.option("--force", is_flag=True, help="Replace the board's images in --out if they exist (other files "
+              "there are kept); --out may not be, contain or lie inside GENERATED_DIR.")
 @user_errors
-def build(generated_dir, board, out_dir):
+def build(generated_dir, board, out_dir, force):
     """Build a firmware image from a generated directory with arm-none-eabi-gcc."""
-    from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
+    from .firmware import BUILD_TOOLS, build_firmware, image_names, missing_tools, size_report
+    from .outputs import check_files_output
 
+    out_dir = out_dir or generated_dir.resolve().parent / "firmware"
+    check_files_output(out_dir, image_names(board), force, "--out", [("GENERATED_DIR", generated_dir)])
     missing = missing_tools(BUILD_TOOLS)
     if missing:
         raise MyogenError(f"{', '.join(missing)} not found (apt-get install --no-install-recommends "
                           "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)")
-    out_dir = out_dir or generated_dir.resolve().parent / "firmware"
-    paths = build_firmware(generated_dir, out_dir, board)
+    paths = build_firmware(generated_dir, out_dir, board, force=force, option="--out")
     size = size_report(Path(paths["elf"]))
     for kind, p in sorted(paths.items()):
         click.echo(f"{kind}: {p}")

@@ -8,13 +8,11 @@ gives byte-identical files.
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import jinja2
 
+from .outputs import StagedDir
 from .quantize import FixedModel
 from .resources import data_dir
 
@@ -52,24 +50,11 @@ def render(model: FixedModel) -> dict[str, str]:
     return files
 
 
-def write_generated(model: FixedModel, out_dir: str | Path) -> Path:
-    """Write the generated directory atomically (replacing ``out_dir`` if it exists)."""
-    out_dir = Path(out_dir)
+def write_generated(model: FixedModel, out_dir: str | Path, *, force: bool = True,
+                    option: str = "generated directory", inputs=()) -> Path:
+    """Write the generated directory atomically (see :mod:`myogen.outputs` for when it may replace one)."""
     files = render(model)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".generated-", dir=out_dir.parent))
-    try:
+    with StagedDir(out_dir, force, option, inputs) as staging:
         for name, text in files.items():
-            (tmp / name).write_text(text)
-        if out_dir.exists():
-            old = out_dir.with_name(out_dir.name + ".old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(out_dir, old)
-            os.replace(tmp, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+            staging.write_text(name, text)
+    return Path(out_dir)

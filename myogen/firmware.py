@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Iterable, Sequence, Union
 
 from .errors import MyogenError
+from .outputs import check_files_output, place_files
 from .resources import data_dir
 
 BOARDS = ("mk22", "qemu")
@@ -82,6 +83,12 @@ def _run(cmd: Sequence[str], what: str, timeout: float) -> str:
     return proc.stdout
 
 
+def image_names(board: str) -> list[str]:
+    """The files :func:`build_firmware` writes into its ``out_dir`` for ``board``."""
+    suffixes = [".elf", ".bin", ".map", ".size.txt", ".su", ".ci"] + ([".hex"] if board == "mk22" else [])
+    return [f"myogen-{board}{suffix}" for suffix in suffixes]
+
+
 def build_firmware(
     generated_dir: Union[str, os.PathLike],
     out_dir: Union[str, os.PathLike],
@@ -93,6 +100,8 @@ def build_firmware(
     build_type: str = "Release",
     jobs: int | None = None,
     timeout: float = 600.0,
+    force: bool = True,
+    option: str = "firmware directory",
 ) -> dict:
     """Configure and build one firmware image; copy the results to ``out_dir``.
 
@@ -108,7 +117,9 @@ def build_firmware(
     For the MK22 the Flash Configuration Field is checked twice, by the CMake
     build itself and by :func:`check_fcf` here, before anything is copied.
     Raises :class:`MyogenError` with the tail of CMake's/the compiler's output
-    when configuring or building fails.
+    when configuring or building fails. Existing images in ``out_dir`` are
+    replaced only with ``force`` (checked before building; the images are
+    placed as one unit, see :func:`myogen.outputs.place_files`).
     """
     if board not in BOARDS:
         raise MyogenError(f"unknown board {board!r}: choose one of {', '.join(BOARDS)}")
@@ -122,8 +133,12 @@ def build_firmware(
     for name in ("myogen.h", "myogen.c"):
         if not (generated / name).is_file():
             raise MyogenError(f"{generated} has no {name}: not a myogen generated directory")
-    out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir)
+    image = f"myogen-{board}"
+    suffixes = {"elf": ".elf", "bin": ".bin", "map": ".map", "size": ".size.txt"}
+    if board == "mk22":
+        suffixes["hex"] = ".hex"
+    check_files_output(out, image_names(board), force, option, [("the generated directory", generated)])
     cmake_dir = data_dir("cmake")
     firmware_dir = data_dir("firmware")
 
@@ -153,28 +168,25 @@ def build_firmware(
             f"firmware build ({board})",
             timeout,
         )
-        image = f"myogen-{board}"
         if board == "mk22":  # CMake has checked it; check again before anything is copied out
             check_fcf(build / f"{image}.bin")
             if importlib.util.find_spec("elftools") is not None:
                 check_fcf(build / f"{image}.elf")
-        suffixes = {"elf": ".elf", "bin": ".bin", "map": ".map", "size": ".size.txt"}
-        if board == "mk22":
-            suffixes["hex"] = ".hex"
-        paths: dict = {}
+        produced: dict = {}
         for key, suffix in suffixes.items():
             src = build / f"{image}{suffix}"
             if not src.is_file():
                 raise MyogenError(f"firmware build ({board}) did not produce {src.name}")
-            dst = out / src.name
-            shutil.copyfile(src, dst)
-            paths[key] = dst
+            produced[key] = src
         su_files = sorted(p for p in (build / "CMakeFiles").rglob("*.su") if "CompilerId" not in str(p))
         ci_files = sorted(p for p in (build / "CMakeFiles").rglob("*.ci") if "CompilerId" not in str(p))
-        paths["su"] = out / f"{image}.su"
-        paths["su"].write_text("".join(p.read_text() for p in su_files))
-        paths["ci"] = out / f"{image}.ci"
-        paths["ci"].write_text("".join(p.read_text() for p in ci_files))
+        produced["su"] = build / f"{image}.su"
+        produced["su"].write_text("".join(p.read_text() for p in su_files))
+        produced["ci"] = build / f"{image}.ci"
+        produced["ci"].write_text("".join(p.read_text() for p in ci_files))
+        placed = place_files(out, {p.name: p for p in produced.values()}, force, option,
+                             [("the generated directory", generated)])
+        paths: dict = {key: placed[p.name].resolve() for key, p in produced.items()}
         if build_dir is not None:
             paths["build_dir"] = build
     finally:

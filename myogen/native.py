@@ -8,7 +8,10 @@
 
 Builds are cached by a hash of the sources and flags (``MYOGEN_CACHE_DIR``,
 default ``~/.cache/myogen``), built in a temporary directory and moved into
-place, so concurrent runs never see half a build.
+place, so concurrent runs never see half a build; build folders left by a
+killed run are removed by the next build once that process is gone. When the
+cache cannot be written (a read-only folder, a path that is a file) the build
+goes to a temporary folder for this process instead, with one warning.
 """
 
 from __future__ import annotations
@@ -20,12 +23,14 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from .codegen import C_FILES
 from .errors import MyogenError
+from .outputs import sweep_stale
 from .reference import RESULT_DTYPE
 from .resources import data_dir
 
@@ -36,6 +41,34 @@ SANITIZERS = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno
 def cache_dir() -> Path:
     root = os.environ.get("MYOGEN_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "myogen")
     return Path(root)
+
+
+_fallback: Path | None = None
+_usable: set[Path] = set()
+
+
+def _native_cache() -> Path:
+    """``cache_dir()/native`` if it can be written, else a per-process temporary folder (warned once)."""
+    global _fallback
+    wanted = cache_dir() / "native"
+    if wanted in _usable:
+        return wanted
+    try:
+        wanted.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.mkdtemp(prefix=".probe-", dir=wanted)
+        os.rmdir(probe)
+        _usable.add(wanted)
+        return wanted
+    except OSError as exc:
+        if _fallback is None:
+            import atexit
+
+            _fallback = Path(tempfile.mkdtemp(prefix="myogen-cache-"))
+            atexit.register(shutil.rmtree, _fallback, True)
+            warnings.warn(f"the build cache {wanted} cannot be written ({exc.strerror or exc}; set "
+                          f"MYOGEN_CACHE_DIR to change it): building in a temporary folder {_fallback} for this run only",
+                          RuntimeWarning, stacklevel=3)
+        return _fallback
 
 
 def _digest(generated: Path, extra: list[str]) -> str:
@@ -112,11 +145,11 @@ def load_native(generated_dir: str | Path, extra_cflags: tuple[str, ...] = ("-O2
     if key in _loaded:
         return _loaded[key]
     name = f"_myogen_native_{key}"
-    target_dir = cache_dir() / "native" / key
+    target_dir = _native_cache() / key
     built = list(target_dir.glob(f"{name}*.so")) + list(target_dir.glob(f"{name}*.pyd"))
     if not built:
-        target_dir.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=target_dir.parent))
+        sweep_stale(target_dir.parent)  # build folders of killed runs
+        tmp = Path(tempfile.mkdtemp(prefix=f".{key}.myogen-tmp-{os.getpid()}-", dir=target_dir.parent))
         try:
             src = tmp / "src"
             src.mkdir()
@@ -136,10 +169,11 @@ def load_native(generated_dir: str | Path, extra_cflags: tuple[str, ...] = ("-O2
                 ffi.compile(tmpdir=str(tmp), verbose=False)
             except Exception as exc:  # a compiler error is a problem with the generated C
                 raise MyogenError(f"{generated}: native build failed: {exc}") from None
-            if target_dir.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-            else:
+            try:
                 os.replace(tmp, target_dir)
+            except OSError:
+                if not target_dir.is_dir():  # else another process finished the same build first
+                    raise
         finally:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
