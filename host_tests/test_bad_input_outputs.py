@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from badinput import assert_refused, assert_warned, run_cli, snapshot
+from myogen.outputs import MARKER
 
 FAST = ("--no-cv", "--no-firmware", "--quiet")
 
@@ -178,8 +179,8 @@ def test_output_location_is_refused(work, case):
     assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
 
 
-def _fail_writes_under(monkeypatch, root: Path, code: int) -> None:
-    """Make every os.write into a file under ``root`` fail with ``code`` (a full disk, say)."""
+def _fail_writes_under(monkeypatch, root: Path, code: int, spare: tuple[str, ...] = ()) -> None:
+    """Make every os.write into a file under ``root`` (but files named in ``spare``) fail with ``code``."""
     real_write = os.write
     root = os.path.realpath(root)
 
@@ -188,7 +189,7 @@ def _fail_writes_under(monkeypatch, root: Path, code: int) -> None:
             target = os.readlink(f"/proc/self/fd/{fd}")
         except OSError:
             target = ""
-        if target.startswith(root + os.sep):
+        if target.startswith(root + os.sep) and os.path.basename(target) not in spare:
             raise OSError(code, os.strerror(code))
         return real_write(fd, data)
 
@@ -217,11 +218,13 @@ def _fail_creation_under(monkeypatch, root: Path, code: int) -> None:
     monkeypatch.setattr(os, "mkdir", fake_mkdir)
 
 
-def test_full_disk_while_training_is_refused(work, monkeypatch):
+@pytest.mark.parametrize("spare", [(), (MARKER,), (MARKER, "model.json")],
+                         ids=["disk-full-at-start", "disk-full-writing-model-json", "disk-full-writing-generated-c"])
+def test_full_disk_while_training_is_refused(work, monkeypatch, spare):
     out_parent = work / "out"
     out_parent.mkdir()
     before = snapshot(work)
-    _fail_writes_under(monkeypatch, out_parent, errno.ENOSPC)
+    _fail_writes_under(monkeypatch, out_parent, errno.ENOSPC, spare)
     result = run_cli("train", work / "session", "--out", out_parent / "model", *FAST)
     monkeypatch.undo()
     assert_refused(result, "cannot write --out", "model", "no space left on device",

@@ -382,7 +382,9 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     config.check()
     method_list = tuple(m.strip() for m in methods.split(",") if m.strip())
     if json_path is not None:
-        json_out = _staged_file(json_path, force, "--json", [("the source", p) for p in sources])
+        from .importers import demo_path
+
+        json_out = _staged_file(json_path, force, "--json", [("the source", p) for p in (sources or [demo_path()])])
     rec, paths = _load(sources, fmt, gestures, progress)
     feats = extract_features(rec, config)
     t0 = time.monotonic()

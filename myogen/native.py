@@ -66,8 +66,8 @@ def _native_cache() -> Path:
             _fallback = Path(tempfile.mkdtemp(prefix="myogen-cache-"))
             atexit.register(shutil.rmtree, _fallback, True)
             warnings.warn(f"the build cache {wanted} cannot be written ({exc.strerror or exc}; set "
-                          f"MYOGEN_CACHE_DIR to change it): building in a temporary folder {_fallback} for this run only",
-                          RuntimeWarning, stacklevel=3)
+                          f"MYOGEN_CACHE_DIR to change it): building in a temporary folder {_fallback} "
+                          "for this run only", RuntimeWarning, stacklevel=3)
         return _fallback
 
 
@@ -145,8 +145,11 @@ def load_native(generated_dir: str | Path, extra_cflags: tuple[str, ...] = ("-O2
     if key in _loaded:
         return _loaded[key]
     name = f"_myogen_native_{key}"
-    target_dir = _native_cache() / key
+    target_dir = cache_dir() / "native" / key
     built = list(target_dir.glob(f"{name}*.so")) + list(target_dir.glob(f"{name}*.pyd"))
+    if not built:  # a read-only cache that already holds the build is still used
+        target_dir = _native_cache() / key
+        built = list(target_dir.glob(f"{name}*.so")) + list(target_dir.glob(f"{name}*.pyd"))
     if not built:
         sweep_stale(target_dir.parent)  # build folders of killed runs
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.myogen-tmp-{os.getpid()}-", dir=target_dir.parent))

@@ -64,9 +64,9 @@ _KNOWN_ENTRY = re.compile(
 #: Leftovers whose owner is alive are kept unless older than this (a reused pid).
 STALE_AGE = 24 * 3600.0
 
-FORCE_HELP = ("--force replaces an existing output only if myogen wrote it (a folder holding the hidden "
-              f"{MARKER} marker myogen puts in every output folder, or an empty one); an output may never be, "
-              "contain or lie inside what the command reads.")
+FORCE_HELP = (f"Only what myogen wrote is replaced: a folder holding the hidden {MARKER} marker (myogen puts one "
+              "in every output folder) or an empty one. An output may never be, contain or lie inside what the "
+              "command reads; missing parent folders are created; all this is checked before the work starts.")
 
 
 class OutputError(ParameterError):
