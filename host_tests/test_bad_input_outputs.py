@@ -93,9 +93,9 @@ CASES = {
     "train-out-is-the-source-folder": lambda b: (
         ["train", b / "session", "--out", b / "session", "--force", *FAST], ["--out", "is the source", "session"]),
     "train-out-contains-the-source": lambda b: (
-        ["train", b / "session", "--out", b, "--force", *FAST], ["--out", "contains the source"]),
+        ["train", b / "session", "--out", b, "--force", *FAST], ["--out", "contains the source", "session"]),
     "train-out-inside-the-source": lambda b: (
-        ["train", b / "session", "--out", b / "session" / "model", *FAST], ["--out", "lies inside the source"]),
+        ["train", b / "session", "--out", b / "session" / "model", *FAST], ["--out", "session/model", "lies inside the source"]),
     "train-out-is-the-source-file": lambda b: (
         ["train", _csv_recording(b), "--out", b / "rec.csv", "--force", *FAST], ["--out", "is the source", "rec.csv"]),
     "train-out-symlink-to-the-source": lambda b: (
@@ -104,7 +104,7 @@ CASES = {
     "generate-out-is-the-model-folder": lambda b: (
         ["generate", b / "model", "--out", b / "model", "--force"], ["--out", "contains the model", "model.json"]),
     "generate-out-is-model-json": lambda b: (
-        ["generate", b / "model", "--out", b / "model" / "model.json", "--force"], ["--out", "is the model"]),
+        ["generate", b / "model", "--out", b / "model" / "model.json", "--force"], ["--out", "model.json", "is the model"]),
     "predict-csv-is-the-source": lambda b: (
         ["predict", b / "model", _csv_recording(b), "--csv", b / "rec.csv", "--force"],
         ["--csv", "is the source", "rec.csv"]),
@@ -136,7 +136,7 @@ CASES = {
         ["cannot write --csv", "/proc/myogen-predictions.csv", "cannot create a file in /proc"]),
     "train-out-in-proc": lambda b: (
         ["train", b / "session", "--out", "/proc/myogen-model", *FAST],
-        ["cannot write --out", "/proc/myogen-model"]),
+        ["cannot write --out", "/proc/myogen-model", "cannot create a folder in /proc"]),
     "generate-out-is-dev-null": lambda b: (
         ["generate", b / "model", "--out", "/dev/null", "--force"], ["--out", "/dev/null", "not a directory"]),
     "train-out-broken-symlink": lambda b: (
@@ -147,10 +147,10 @@ CASES = {
         ["--out", "myogen-qemu.elf", "already exists", "--force"]),
     "build-out-inside-generated": lambda b: (
         ["build", b / "model" / "generated", "--out", b / "model" / "generated" / "fw"],
-        ["--out", "lies inside generated_dir"]),
+        ["--out", "generated/fw", "lies inside generated_dir"]),
     "train-failure-removes-created-parents": lambda b: (
         ["train", b / "session", "--out", b / "new" / "deeper" / "model", "--gestures", "rest,wave", *FAST],
-        ["wave"]),
+        ["--gestures", "wave", "not in the data"]),
 }
 
 

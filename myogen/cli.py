@@ -1,7 +1,8 @@
 """The ``myogen`` command line.
 
 Exit status: 0 success, 2 bad usage or bad input (one line on stderr, no
-traceback), 1 internal failure, and for ``verify`` 1 when any frame differs.
+traceback), 1 internal failure, and for ``verify`` 1 when any frame differs;
+130 after Ctrl-C and 143 after SIGTERM.
 Outputs are written through :mod:`myogen.outputs`: atomically (a failed,
 interrupted or terminated run leaves nothing half-written), never over an
 input, and an existing output is replaced only with --force.
