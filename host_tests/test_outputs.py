@@ -343,8 +343,13 @@ def test_native_cache_falls_back_when_unwritable_and_sweeps_dead_builds(tmp_path
     good = native._native_cache()
     assert good == tmp_path / "cache" / "native"
     (good / f".0123abcd.myogen-tmp-{dead_pid()}-xyz_1234").mkdir()
-    sweep_stale(good)
-    assert listing(good) == []
+    older = good / ".0123456789abcdef0123-ab_cd123"  # a build folder of an older version, killed
+    older.mkdir()
+    old = time.time() - 2 * outputs.LEGACY_AGE
+    os.utime(older, (old, old))
+    (good / "0123456789abcdef0123").mkdir()  # a finished build: kept
+    native._sweep_builds(good)
+    assert listing(good) == ["0123456789abcdef0123"]
 
 
 def test_write_generated_refuses_to_replace_a_foreign_folder(tmp_path):
@@ -361,3 +366,26 @@ def test_write_generated_refuses_to_replace_a_foreign_folder(tmp_path):
     with pytest.raises(OutputError, match="not written by myogen"):
         write_generated(fixed, tmp_path / "src")
     assert listing(tmp_path / "src") == ["main.c"]
+
+
+def test_leftovers_of_older_versions_are_removed_or_put_back(tmp_path):
+    def folder(name, *files, age=2 * outputs.LEGACY_AGE):
+        path = tmp_path / name
+        path.mkdir()
+        for f in files:
+            (path / f).write_text(f)
+        old = time.time() - age
+        os.utime(path, (old, old))
+        return path
+
+    folder(".model-ab12_x9z", "model.json", "generated")  # the old train staging folder
+    folder(".generated-k3j4h5g6", "myogen.c", "myogen.h")  # the old write_generated staging folder
+    folder(f".model-old-{dead_pid()}", "model.json")  # the old backup of a killed swap, model missing
+    folder(".model-zz99yy88", "model.json", age=60)  # recent: may be a running older version
+    folder(".model-qq11ww22", "model.json", "thesis.tex")  # not only myogen's files: never touched
+    folder("generated.old", "myogen.c")  # old write_generated backup, "generated" exists
+    folder("generated", "myogen.c")
+    sweep_stale(tmp_path, "model")
+    sweep_stale(tmp_path, "generated")
+    assert listing(tmp_path) == [".model-qq11ww22", ".model-zz99yy88", "generated", "model"]
+    assert listing(tmp_path / "model") == ["model.json"]

@@ -16,13 +16,16 @@ goes to a temporary folder for this process instead, with one warning.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import os
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -30,7 +33,7 @@ import numpy as np
 
 from .codegen import C_FILES
 from .errors import MyogenError
-from .outputs import sweep_stale
+from .outputs import LEGACY_AGE, sweep_stale
 from .reference import RESULT_DTYPE
 from .resources import data_dir
 
@@ -132,6 +135,17 @@ def _channels(generated: Path) -> int:
 
 
 _loaded: dict[str, NativePredictor] = {}
+_OLD_BUILD = re.compile(r"\.[0-9a-f]{20}-[a-z0-9_]{8}$")  # build folders of versions before the pid in the name
+
+
+def _sweep_builds(cache: Path) -> None:
+    """Remove build folders of killed runs: by pid (see myogen.outputs), older-style ones after an hour."""
+    sweep_stale(cache)
+    for entry in os.listdir(cache):
+        path = cache / entry
+        with contextlib.suppress(OSError):
+            if _OLD_BUILD.match(entry) and time.time() - path.stat().st_mtime > LEGACY_AGE:
+                shutil.rmtree(path, ignore_errors=True)
 
 
 def load_native(generated_dir: str | Path, extra_cflags: tuple[str, ...] = ("-O2",)) -> NativePredictor:
@@ -151,7 +165,7 @@ def load_native(generated_dir: str | Path, extra_cflags: tuple[str, ...] = ("-O2
         target_dir = _native_cache() / key
         built = list(target_dir.glob(f"{name}*.so")) + list(target_dir.glob(f"{name}*.pyd"))
     if not built:
-        sweep_stale(target_dir.parent)  # build folders of killed runs
+        _sweep_builds(target_dir.parent)
         tmp = Path(tempfile.mkdtemp(prefix=f".{key}.myogen-tmp-{os.getpid()}-", dir=target_dir.parent))
         try:
             src = tmp / "src"

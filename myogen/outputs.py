@@ -234,10 +234,11 @@ def sweep_stale(folder: Path, name: str | None = None) -> list[Path]:
 
     A backup (``-old-``) whose destination is missing is the previous output
     of a run killed in the middle of its final swap: it is put back, not
-    removed. Returns what was removed or restored.
+    removed. With ``name``, the leftovers of versions before this module are
+    handled too (:func:`_sweep_legacy`). Returns what was removed or restored.
     """
     pattern = re.compile(r"\.(?P<name>.+)\.myogen-(?P<kind>tmp|old)-(?P<pid>\d+)-[0-9a-z_]+$")
-    done = []
+    done: list[Path] = []
     try:
         entries = os.listdir(folder)
     except OSError:
@@ -247,17 +248,57 @@ def sweep_stale(folder: Path, name: str | None = None) -> list[Path]:
         if not m or (name is not None and m["name"] != name):
             continue
         path = Path(folder) / entry
-        if not _stale(path, int(m["pid"])):
-            continue
-        dest = Path(folder) / m["name"]
-        if m["kind"] == "old" and not os.path.lexists(dest):
-            with contextlib.suppress(OSError):
-                os.rename(path, dest)
-                done.append(path)
-                continue
-        _remove(path)
-        done.append(path)
+        if _stale(path, int(m["pid"])):
+            _retire(path, Path(folder) / m["name"], restore=m["kind"] == "old", done=done)
+    if name is not None:
+        _sweep_legacy(Path(folder), name, entries, done)
     return done
+
+
+def _retire(path: Path, dest: Path, restore: bool, done: list[Path]) -> None:
+    """Remove a leftover, or put a backup back where its destination is missing."""
+    if restore and not os.path.lexists(dest):
+        try:
+            os.rename(path, dest)
+        except OSError:
+            return  # left alone: never lose a previous output
+    else:
+        _remove(path)
+    done.append(path)
+
+
+#: Leftovers of versions before this module carry no pid; removed once this old, if they hold only myogen files.
+LEGACY_AGE = 3600.0
+
+
+def _sweep_legacy(folder: Path, name: str, entries: list[str], done: list[Path]) -> None:
+    """``.<name>-XXXXXXXX`` and ``.generated-XXXXXXXX`` staging folders, ``.<name>-old-<pid>`` and
+    ``<name>.old`` backups of older versions (a backup is put back if ``name`` is missing)."""
+    dest = folder / name
+    staging = re.compile(rf"\.({re.escape(name)}|generated)-[a-z0-9_]{{8}}$")
+    backup = re.compile(rf"(\.{re.escape(name)}-old-(?P<pid>\d+)|{re.escape(name)}\.old)$")
+    for entry in sorted(entries):
+        path = folder / entry
+        s, b = staging.match(entry), backup.match(entry)
+        if not (s or b) or path.is_symlink() or not path.is_dir() or not _only_myogen_files(path):
+            continue
+        try:
+            age = time.time() - os.lstat(path).st_mtime
+        except OSError:
+            continue
+        if b and b["pid"] is not None:
+            old_enough = _stale(path, int(b["pid"]))
+        else:
+            old_enough = age > LEGACY_AGE
+        if old_enough:
+            _retire(path, dest, restore=bool(b), done=done)
+
+
+def _only_myogen_files(folder: Path) -> bool:
+    try:
+        return all(_KNOWN_ENTRY.match(e) or e == MARKER for e in os.listdir(folder))
+    except OSError:
+        return False
 
 
 # -- permissions ------------------------------------------------------------------------------
