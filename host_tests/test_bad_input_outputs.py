@@ -95,7 +95,8 @@ CASES = {
     "train-out-contains-the-source": lambda b: (
         ["train", b / "session", "--out", b, "--force", *FAST], ["--out", "contains the source", "session"]),
     "train-out-inside-the-source": lambda b: (
-        ["train", b / "session", "--out", b / "session" / "model", *FAST], ["--out", "session/model", "lies inside the source"]),
+        ["train", b / "session", "--out", b / "session" / "model", *FAST],
+        ["--out", "session/model", "lies inside the source"]),
     "train-out-is-the-source-file": lambda b: (
         ["train", _csv_recording(b), "--out", b / "rec.csv", "--force", *FAST], ["--out", "is the source", "rec.csv"]),
     "train-out-symlink-to-the-source": lambda b: (
@@ -104,7 +105,8 @@ CASES = {
     "generate-out-is-the-model-folder": lambda b: (
         ["generate", b / "model", "--out", b / "model", "--force"], ["--out", "contains the model", "model.json"]),
     "generate-out-is-model-json": lambda b: (
-        ["generate", b / "model", "--out", b / "model" / "model.json", "--force"], ["--out", "model.json", "is the model"]),
+        ["generate", b / "model", "--out", b / "model" / "model.json", "--force"],
+        ["--out", "model.json", "is the model"]),
     "predict-csv-is-the-source": lambda b: (
         ["predict", b / "model", _csv_recording(b), "--csv", b / "rec.csv", "--force"],
         ["--csv", "is the source", "rec.csv"]),
@@ -177,6 +179,14 @@ def test_output_location_is_refused(work, case):
     result = run_cli(*args)
     assert_refused(result, *words, before=before, after=snapshot(*roots))
     assert os.path.exists("/dev/null") and not os.path.isfile("/dev/null")
+
+
+def test_replacing_the_current_folder_is_refused(work, monkeypatch):
+    monkeypatch.chdir(work / "model")
+    before = snapshot(work)
+    result = run_cli("train", work / "session", "--out", ".", "--force", *FAST)
+    assert_refused(result, "--out", str(work / "model"), "holds the current folder",
+                   before=before, after=snapshot(work))
 
 
 def _fail_writes_under(monkeypatch, root: Path, code: int, spare: tuple[str, ...] = ()) -> None:

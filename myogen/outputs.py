@@ -57,7 +57,7 @@ MARKER_TEXT = "This folder was written by myogen; `--force` may replace it as a 
 
 #: What myogen writes into its folders; a folder holding only these (an older output) may be replaced.
 _KNOWN_ENTRY = re.compile(
-    r"(model\.json|generated|firmware|myogen\.c|myogen\.h|myogen_model\.h|fixed_model\.json"
+    r"(\.myogen-output|model\.json|generated|firmware|myogen\.c|myogen\.h|myogen_model\.h|fixed_model\.json"
     r"|myogen-(mk22|qemu)\.(elf|bin|hex|map|size\.txt|su|ci))$"
 )
 
@@ -85,6 +85,14 @@ Inputs = Sequence[tuple[str, "os.PathLike[str] | str"]]
 
 def _real(path) -> Path:
     return Path(os.path.realpath(path))
+
+
+def _absolute(dest, option: str) -> Path:
+    """``dest`` as an absolute path (so that ``.`` has a name and a parent)."""
+    path = Path(os.path.abspath(dest))
+    if not path.name:
+        raise OutputError(f"{option} {dest}: the root folder cannot be an output")
+    return path
 
 
 def _is_inside(inner: Path, outer: Path) -> bool:
@@ -118,7 +126,14 @@ def written_by_myogen(folder: Path) -> bool:
         entries = os.listdir(folder)
     except OSError:
         return False
-    return not entries or MARKER in entries or all(_KNOWN_ENTRY.match(e) for e in entries)
+    return not entries or MARKER in entries or _only_myogen_files(folder)
+
+
+def _only_myogen_files(folder: Path) -> bool:
+    try:
+        return all(_KNOWN_ENTRY.match(e) for e in os.listdir(folder))
+    except OSError:
+        return False
 
 
 def _check_existing(dest: Path, force: bool, option: str, want_dir: bool) -> bool:
@@ -142,14 +157,17 @@ def _check_existing(dest: Path, force: bool, option: str, want_dir: bool) -> boo
                           "give the path of a file to write")
     if not force:
         raise OutputError(f"{option} {dest} already exists (use --force to replace it)")
+    if want_dir and (_real(os.getcwd()) == _real(dest) or _is_inside(_real(os.getcwd()), _real(dest))):
+        raise OutputError(f"{option} {dest} holds the current folder: replacing it would pull the folder from "
+                          "under this shell; run from elsewhere or choose another " + option)
     if want_dir and not written_by_myogen(dest):
         raise OutputError(f"{option} {dest} was not written by myogen (no {MARKER} marker, not empty): "
                           f"--force replaces only myogen's outputs; remove it yourself or choose another {option}")
     return True
 
 
-def _prepare_parent(dest: Path, option: str) -> list[Path]:
-    """Create the missing parents of ``dest``; return the ones created (deepest last)."""
+def _missing_parents(dest: Path, option: str) -> list[Path]:
+    """The parents of ``dest`` that do not exist yet (deepest first); refuse one that is a file."""
     missing = []
     parent = dest.parent
     while not parent.exists() and not os.path.islink(parent):
@@ -157,6 +175,12 @@ def _prepare_parent(dest: Path, option: str) -> list[Path]:
         parent = parent.parent
     if not parent.is_dir():
         raise OutputError(f"{option} {dest}: {parent} is not a directory")
+    return missing
+
+
+def _prepare_parent(dest: Path, option: str) -> list[Path]:
+    """Create the missing parents of ``dest``; return the ones created (deepest last)."""
+    missing = _missing_parents(dest, option)
     created = []
     try:
         for p in reversed(missing):
@@ -176,14 +200,10 @@ def _remove_dirs(created: list[Path]) -> None:
 
 def check_dir_output(dest, force: bool, option: str, inputs: Inputs = ()) -> None:
     """The cheap checks of a folder output (no disk change): inputs, existing entry, parent."""
-    dest = Path(dest)
+    dest = _absolute(dest, option)
     refuse_inputs(dest, inputs, option)
     _check_existing(dest, force, option, want_dir=True)
-    parent = dest.parent
-    while not parent.exists() and not os.path.islink(parent):
-        parent = parent.parent
-    if not parent.is_dir():
-        raise OutputError(f"{option} {dest}: {parent} is not a directory")
+    _missing_parents(dest, option)
 
 
 # -- leftovers of killed runs ---------------------------------------------------------------
@@ -294,13 +314,6 @@ def _sweep_legacy(folder: Path, name: str, entries: list[str], done: list[Path])
             _retire(path, dest, restore=bool(b), done=done)
 
 
-def _only_myogen_files(folder: Path) -> bool:
-    try:
-        return all(_KNOWN_ENTRY.match(e) or e == MARKER for e in os.listdir(folder))
-    except OSError:
-        return False
-
-
 # -- permissions ------------------------------------------------------------------------------
 
 
@@ -392,7 +405,7 @@ class StagedDir:
     """
 
     def __init__(self, dest, force: bool = False, option: str = "--out", inputs: Inputs = ()):
-        self.dest = Path(dest)
+        self.dest = _absolute(dest, option)
         self.force, self.option = force, option
         self.lock: Path | None = None
         self.path: Path | None = None
@@ -513,7 +526,7 @@ class StagedFile:
     """A file output: a staging file beside ``dest`` is created at once, filled, renamed on commit."""
 
     def __init__(self, dest, force: bool = False, option: str = "--out", inputs: Inputs = ()):
-        self.dest = Path(dest)
+        self.dest = _absolute(dest, option)
         self.force, self.option = force, option
         self.path: Path | None = None
         refuse_inputs(self.dest, inputs, option)
@@ -581,7 +594,7 @@ def _place_new(src: Path, dest: Path, option: str) -> None:
 
 def check_files_output(folder, names: Iterable[str], force: bool, option: str, inputs: Inputs = ()) -> None:
     """Check that ``names`` may be written into ``folder`` (before the work that produces them)."""
-    folder = Path(folder)
+    folder = _absolute(folder, option)
     refuse_inputs(folder, inputs, option)
     if os.path.lexists(folder):
         if not folder.is_dir():
@@ -604,7 +617,7 @@ def place_files(folder, files: dict[str, Path], force: bool, option: str, inputs
     existing one each name is replaced only with ``force``; on any failure
     the files already placed are taken back and the previous ones restored.
     """
-    folder = Path(folder)
+    folder = _absolute(folder, option)
     check_files_output(folder, files, force, option, inputs)
     if not os.path.lexists(folder):
         with StagedDir(folder, force, option, inputs) as staging:
