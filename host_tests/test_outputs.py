@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from myogen import outputs
+from myogen.firmware import BUILD_TOOLS, missing_tools
 from myogen.outputs import MARKER, OutputError, StagedDir, StagedFile, place_files, refuse_inputs, sweep_stale
 
 REPO = Path(__file__).resolve().parent.parent
@@ -389,3 +390,25 @@ def test_leftovers_of_older_versions_are_removed_or_put_back(tmp_path):
     sweep_stale(tmp_path, "generated")
     assert listing(tmp_path) == [".model-qq11ww22", ".model-zz99yy88", "generated", "model"]
     assert listing(tmp_path / "model") == ["model.json"]
+
+
+_MISSING_BUILD = missing_tools(BUILD_TOOLS)
+
+
+@pytest.mark.skipif(bool(_MISSING_BUILD), reason="missing on PATH: " + ", ".join(_MISSING_BUILD))
+def test_build_replaces_images_only_with_force_and_keeps_the_other_board(tmp_path):
+    from badinput import run_cli
+
+    assert run_cli("train", "--out", tmp_path / "m", "--no-cv", "--no-firmware", "--quiet").exit_code == 0
+    fw = tmp_path / "m" / "firmware"
+    first = run_cli("build", tmp_path / "m" / "generated", "--board", "qemu")
+    assert first.exit_code == 0, first.output
+    (fw / "myogen-mk22.elf").write_bytes(b"the mk22 image the user flashed")
+    inode = (fw / "myogen-qemu.elf").stat().st_ino
+    again = run_cli("build", tmp_path / "m" / "generated", "--board", "qemu")
+    assert again.exit_code == 2 and "already exists" in again.output and "--force" in again.output
+    forced = run_cli("build", tmp_path / "m" / "generated", "--board", "qemu", "--force")
+    assert forced.exit_code == 0, forced.output
+    assert (fw / "myogen-qemu.elf").stat().st_ino != inode  # a new image, renamed into place
+    assert (fw / "myogen-mk22.elf").read_bytes() == b"the mk22 image the user flashed"
+    assert not [n for n in listing(fw) if ".myogen-" in n and n != MARKER]
