@@ -66,7 +66,8 @@ STALE_AGE = 24 * 3600.0
 
 FORCE_HELP = (f"Only what myogen wrote is replaced: a folder holding the hidden {MARKER} marker (myogen puts one "
               "in every output folder) or an empty one. An output may never be, contain or lie inside what the "
-              "command reads; missing parent folders are created; all this is checked before the work starts.")
+              "command reads, and one another run is writing is never replaced; missing parent folders are created; "
+              "all this is checked before the work starts.")
 
 
 class OutputError(ParameterError):
