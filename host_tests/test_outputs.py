@@ -412,3 +412,19 @@ def test_build_replaces_images_only_with_force_and_keeps_the_other_board(tmp_pat
     assert (fw / "myogen-qemu.elf").stat().st_ino != inode  # a new image, renamed into place
     assert (fw / "myogen-mk22.elf").read_bytes() == b"the mk22 image the user flashed"
     assert not [n for n in listing(fw) if ".myogen-" in n and n != MARKER]
+
+
+@pytest.mark.parametrize("command", ["evaluate", "predict"])
+def test_a_file_output_staged_before_a_failure_leaves_nothing(tmp_path, command):
+    from badinput import run_cli
+
+    if command == "evaluate":  # the output is staged, then the gesture selection fails
+        args = ["evaluate", "--gestures", "rest,wave", "--json", tmp_path / "new" / "r.json", "--quiet"]
+    else:  # the output is staged, then the source turns out unreadable
+        assert run_cli("train", "--out", tmp_path / "m", "--no-cv", "--no-firmware", "--quiet").exit_code == 0
+        (tmp_path / "bad.csv").write_text("not,a,recording\n")
+        args = ["predict", tmp_path / "m", tmp_path / "bad.csv", "--csv", tmp_path / "new" / "p.csv"]
+    before = sorted(os.listdir(tmp_path))
+    result = run_cli(*args)
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert sorted(os.listdir(tmp_path)) == before  # neither the staging file nor the created parent remain

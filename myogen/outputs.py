@@ -10,8 +10,11 @@ the firmware images underneath) goes through this module. The rules:
 * **--force replaces only what myogen wrote.** An existing folder is
   replaced only if it holds the hidden :data:`MARKER` file (written into
   every output folder), holds nothing but names myogen writes (an output of
-  an older version), or is empty. An existing file is replaced only if it is
-  a regular file. Without ``--force`` nothing existing is replaced.
+  an older version), or is empty, and never if it holds the current folder.
+  An existing file is replaced only if it is a regular file (never a device
+  such as ``/dev/null``). Without ``--force`` nothing existing is replaced.
+* **Missing parents are created** (and removed again if the run fails); a
+  parent that is a file is an error.
 * **Checked before the work.** Constructing a :class:`StagedDir` or
   :class:`StagedFile` checks the rules, creates missing parent folders and
   creates the staging entry beside the destination, so an unwritable place
@@ -299,19 +302,16 @@ def _sweep_legacy(folder: Path, name: str, entries: list[str], done: list[Path])
     staging = re.compile(rf"\.({re.escape(name)}|generated)-[a-z0-9_]{{8}}$")
     backup = re.compile(rf"(\.{re.escape(name)}-old-(?P<pid>\d+)|{re.escape(name)}\.old)$")
     for entry in sorted(entries):
-        path = folder / entry
+        path, stale = folder / entry, False
         s, b = staging.match(entry), backup.match(entry)
         if not (s or b) or path.is_symlink() or not path.is_dir() or not _only_myogen_files(path):
             continue
-        try:
-            age = time.time() - os.lstat(path).st_mtime
-        except OSError:
-            continue
         if b and b["pid"] is not None:
-            old_enough = _stale(path, int(b["pid"]))
+            stale = _stale(path, int(b["pid"]))
         else:
-            old_enough = age > LEGACY_AGE
-        if old_enough:
+            with contextlib.suppress(OSError):
+                stale = time.time() - os.lstat(path).st_mtime > LEGACY_AGE
+        if stale:
             _retire(path, dest, restore=bool(b), done=done)
 
 
