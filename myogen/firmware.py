@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Iterable, Sequence, Union
 
 from .errors import MyogenError, ParameterError
+from .outputs import check_files_output, place_files
 from .resources import data_dir
 
 BOARDS = ("mk22", "qemu")
@@ -265,6 +266,8 @@ def build_firmware(
     build_type: str = "Release",
     jobs: int | None = None,
     timeout: float = 600.0,
+    force: bool = True,
+    option: str = "firmware directory",
 ) -> dict:
     """Configure and build one firmware image; copy the results to ``out_dir``.
 
@@ -288,7 +291,9 @@ def build_firmware(
     model whose ``MYOGEN_SAMPLE_RATE_HZ`` differs from the board's frame rate
     (:func:`check_sample_rate`), a bad ``opt`` or define and missing tools.
     When configuring or building fails it raises :class:`MyogenError` with
-    one line: the first error and the path of the kept log.
+    one line: the first error and the path of the kept log. Existing images
+    in ``out_dir`` are replaced only with ``force`` (checked before building;
+    the images are placed as one unit, see :func:`myogen.outputs.place_files`).
     """
     if board not in BOARDS:
         raise MyogenError(f"unknown board {board!r}: choose one of {', '.join(BOARDS)}")
@@ -303,7 +308,8 @@ def build_firmware(
             "cannot build firmware, missing on PATH: " + ", ".join(missing)
             + " (Debian/Ubuntu: apt-get install cmake gcc-arm-none-eabi libnewlib-arm-none-eabi)"
         )
-    out = Path(out_dir).resolve()
+    out = Path(out_dir)
+    check_files_output(out, image_files(board), force, option, [("the generated directory", generated)])
     cmake_dir = data_dir("cmake")
     firmware_dir = data_dir("firmware")
 
@@ -340,21 +346,22 @@ def build_firmware(
         suffixes = {"elf": ".elf", "bin": ".bin", "map": ".map", "size": ".size.txt"}
         if board == "mk22":
             suffixes["hex"] = ".hex"
-        paths: dict = {}
-        out.mkdir(parents=True, exist_ok=True)  # only now: a failed build leaves no empty --out behind
+        produced: dict = {}
         for key, suffix in suffixes.items():
             src = build / f"{image}{suffix}"
             if not src.is_file():
                 raise MyogenError(f"firmware build ({board}) did not produce {src.name}")
-            dst = out / src.name
-            shutil.copyfile(src, dst)
-            paths[key] = dst
+            produced[key] = src
         su_files = sorted(p for p in (build / "CMakeFiles").rglob("*.su") if "CompilerId" not in str(p))
         ci_files = sorted(p for p in (build / "CMakeFiles").rglob("*.ci") if "CompilerId" not in str(p))
-        paths["su"] = out / f"{image}.su"
-        paths["su"].write_text("".join(p.read_text() for p in su_files))
-        paths["ci"] = out / f"{image}.ci"
-        paths["ci"].write_text("".join(p.read_text() for p in ci_files))
+        produced["su"] = build / f"{image}.su"
+        produced["su"].write_text("".join(p.read_text() for p in su_files))
+        produced["ci"] = build / f"{image}.ci"
+        produced["ci"].write_text("".join(p.read_text() for p in ci_files))
+        # only now is --out touched: a failed build leaves nothing behind
+        placed = place_files(out, {p.name: p for p in produced.values()}, force, option,
+                             [("the generated directory", generated)])
+        paths: dict = {key: placed[p.name].resolve() for key, p in produced.items()}
         if build_dir is not None:
             paths["build_dir"] = build
     finally:
