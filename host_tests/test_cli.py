@@ -142,8 +142,7 @@ def test_csv_source_trains(tmp_path):
     [
         (lambda rows: [r[:-3] + r[-2:] for r in rows], ["rec.csv"]),  # 7 channels
         (lambda rows: [[*r[:3], "nan", *r[4:]] for r in rows], ["rec.csv"]),  # NaN everywhere
-        (lambda rows: [[*r[:8], "rest", 0] for r in rows], ["repetition"]),  # one class, one repetition
-        (lambda rows: [[*r[:8], r[8], 0] for r in rows], ["repetition"]),  # one repetition only
+        (lambda rows: [[*r[:8], "rest", 0] for r in rows], ["rec.csv", "one gesture"]),  # one class, one repetition
         (lambda rows: [[300, *r[1:]] for r in rows], ["rec.csv"]),  # out of int8 range
     ],
 )

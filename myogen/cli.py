@@ -26,6 +26,8 @@ import numpy as np
 from . import __version__
 from .errors import MyogenError, ParameterError
 from .gestures import parse_gesture_list
+from .limits import (MAX_FEATURE_RATE_HZ, MAX_K, MAX_PRESENTATIONS, MAX_PROTOTYPES, MAX_REDUCTION_WORK, MAX_SEED,
+                     MAX_SETTLE_S, MIN_FEATURE_RATE_HZ, MIN_LEARNING_RATE)
 
 FORMAT_CHOICES = ("auto", "myo-readings", "cote-allard", "libemg", "csv", "npz")
 
@@ -122,10 +124,11 @@ def data_options(fn):
                           "Default: every gesture in the data."),
         click.option("--settle", type=float, default=0.5, show_default=True,
                      help="Seconds dropped after every label change (and at the start of every file): the 1 Hz "
-                          "envelope lags the muscle, so those frames still carry the previous gesture."),
+                          "envelope lags the muscle, so those frames still carry the previous gesture. "
+                          f"0 to {MAX_SETTLE_S:g} s."),
         click.option("--feature-rate", type=float, default=50.0, show_default=True,
                      help="Rate (Hz) at which settled frames are used for fitting and scoring; the filter "
-                          "always runs on every frame."),
+                          f"always runs on every frame. {MIN_FEATURE_RATE_HZ:g} to {MAX_FEATURE_RATE_HZ:g} Hz."),
         click.option("--envelope", type=click.Choice(["fixed", "float"]), default="fixed", show_default=True,
                      help="Train on the firmware's fixed-point envelope or on scipy's float envelope."),
     ]
@@ -139,11 +142,15 @@ def model_options(fn):
         click.option("--reduction", type=click.Choice(["dsm", "lvq3", "none"]), default="dsm", show_default=True,
                      help="Prototype reduction; none keeps every training sample (plain 1-NN)."),
         click.option("--prototypes", type=int, default=None,
-                     help="Number of prototypes M (at least one per gesture). Default: one per gesture."),
-        click.option("--iterations", type=int, default=40, show_default=True, help="Training iterations."),
+                     help="Number of prototypes M (at least one per gesture, at most "
+                          f"{MAX_PROTOTYPES}: the firmware's uint16_t index). Default: one per gesture."),
+        click.option("--iterations", type=int, default=40, show_default=True,
+                     help=f"Training iterations, 1 to {MAX_PRESENTATIONS:.0e}. Refused before training when "
+                          f"iterations x frames (per pass) exceeds {MAX_PRESENTATIONS:.0e} presentations or "
+                          f"presentations x prototypes exceeds {MAX_REDUCTION_WORK:.0e} distance evaluations."),
         click.option("--iteration-unit", type=click.Choice(["pass", "sample"]), default="pass", show_default=True,
                      help="What one iteration is: a pass over all samples (the paper) or one sample (KEEL)."),
-        click.option("--learning-rate", type=float, default=0.01, show_default=True, help="DSM/LVQ3 learning rate."),
+        click.option("--learning-rate", type=float, default=0.01, show_default=True, help=f"DSM/LVQ3 learning rate, {MIN_LEARNING_RATE:g} to below 1."),
         click.option("--init", type=click.Choice(["mean", "median", "random"]), default="mean", show_default=True,
                      help="Prototype initialisation: class means, class medians or stratified random samples."),
         click.option("--metric", type=click.Choice(["euclidean", "manhattan", "chebyshev", "mahalanobis"]),
@@ -156,7 +163,7 @@ def model_options(fn):
                      help="Rest gate: rest when the magnitude is below gain x mean rest magnitude; 0 disables."),
         click.option("--offset-divisor", type=float, default=5.0, show_default=True,
                      help="Proportional scale starts at threshold / offset-divisor."),
-        click.option("--seed", type=int, default=0, show_default=True, help="Seed for shuffles and random init."),
+        click.option("--seed", type=int, default=0, show_default=True, help=f"Seed for shuffles and random init, 0 to {MAX_SEED}."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -291,7 +298,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     (float and fixed-point) and a summary of what was written.
     """
     from .codegen import write_generated
-    from .pipeline import REDUCTION_OF_METHOD, evaluate, extract_features, fit_model
+    from .pipeline import REDUCTION_OF_METHOD, extract_features, fit_model
     from .quantize import quantize
 
     progress = Progress(quiet)
@@ -303,18 +310,11 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         progress(f"{len(feats.labels)} training frames after a {config.settle:g} s settle trim at "
                  f"{config.feature_rate:g} Hz")
         method = {v: k for k, v in REDUCTION_OF_METHOD.items()}[config.reduction]
-        cv = None
-        if not no_cv:
-            cv = evaluate(feats, config, (method,), progress=progress)
+        cv, evaluation = _cross_validate(feats, config, method, no_cv, progress)
         progress("fitting the final model on all data")
         model = fit_model(feats, config, _provenance(rec, paths))
-        if cv is not None:
-            r = cv["methods"][method]
-            model = dataclasses.replace(model, evaluation={
-                "method": method, "folds": cv["folds"],
-                **{k: v for k, v in r.items() if k not in ("folds", "confusion")},
-                "confusion": r["confusion"],
-            })
+        if evaluation:
+            model = dataclasses.replace(model, evaluation=evaluation)
         fixed = quantize(model)
         for note in fixed.notes:
             progress(f"quantiser: {note}")
@@ -331,7 +331,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         "gestures": list(model.gestures),
         "prototypes": int(len(model.prototypes)),
         "cross_validation": None if cv is None else {
-            "method": method, "folds": cv["folds"],
+            "method": method, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
             **{k: v for k, v in cv["methods"][method].items() if k not in ("folds", "confusion")},
         },
         "generated": str(out_dir / "generated"),
@@ -346,7 +346,8 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
                f"{len(model.prototypes)} prototypes, {model.metric}, normalise {model.normalization})")
     if cv is not None:
         r = cv["methods"][method]
-        click.echo(f"cross-validated ({cv['folds']} folds, leave one repetition out), {method}:")
+        skipped = f"; {len(cv['skipped_folds'])} skipped, see the warnings" if cv["skipped_folds"] else ""
+        click.echo(f"cross-validated ({cv['folds']} folds, leave one repetition out{skipped}), {method}:")
         click.echo(f"  accuracy {_pct(r['accuracy'])}  balanced {_pct(r['balanced_accuracy'])}  "
                    f"(no rest gate: {_pct(r['accuracy_no_gate'])})")
         if "accuracy_fixed" in r:
@@ -358,6 +359,30 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         click.echo(f"firmware: not built: {firmware['skipped']}")
     for image in (v for k, v in firmware.items() if k != "skipped"):
         click.echo(f"firmware: {out_dir / 'firmware' / image['elf']} (flash {image['flash']} B, RAM {image['ram']} B)")
+
+
+def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[dict | None, dict]:
+    """train's CV step: (the evaluation, what model.json records); skipped with --no-cv.
+
+    Its requirements are its own: when no fold can be scored the model is
+    trained without CV (a warning says why), never refused for it.
+    """
+    from .crossval import NoUsableFold
+    from .pipeline import evaluate
+
+    if no_cv:
+        return None, {}
+    try:
+        cv = evaluate(feats, config, (method,), progress=progress)
+    except NoUsableFold as exc:
+        warnings.warn(f"{exc}; training on all data without cross-validation")
+        return None, {"method": method, "folds": 0, "skipped_folds": exc.skipped}
+    r = cv["methods"][method]
+    return cv, {
+        "method": method, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
+        **{k: v for k, v in r.items() if k not in ("folds", "confusion")},
+        "confusion": r["confusion"],
+    }
 
 
 def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
@@ -389,7 +414,8 @@ def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @data_options
 @model_options
-@click.option("--k", "k", type=int, default=1, show_default=True, help="k of the knn method (the others use 1-NN).")
+@click.option("--k", "k", type=int, default=1, show_default=True, help=f"k of the knn method (the others use 1-NN), 1 to {MAX_K:.0e} and at most the "
+                   "smallest training fold.")
 @click.option("--weighting", type=click.Choice(["uniform", "inv_sqrt", "inverse", "inv_square", "inv_cube"]),
               default="uniform", show_default=True, help="Neighbour weighting of the knn method: 1, 1/sqrt(d), "
               "1/d, 1/d^2 or 1/d^3.")

@@ -46,6 +46,25 @@ def leave_one_repetition_out(repetitions) -> list[tuple[np.ndarray, np.ndarray]]
     return [(np.flatnonzero(ids != f), np.flatnonzero(ids == f)) for f in range(values.size)]
 
 
+def repetition_folds(repetitions, values=None) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """``[(repetition, train_idx, test_idx), ...]`` for every repetition value, sorted.
+
+    Unlike :func:`leave_one_repetition_out` nothing is refused here: ``values``
+    (default: the values present) may name repetitions with no samples left
+    (their test block is empty), and one repetition gives one fold with an
+    empty training block. The caller decides which folds can be scored.
+    Repetition numbers need not be 0..R-1: gaps are fine, each value is a block.
+    """
+    r = _reps(repetitions)
+    present = np.unique(r)
+    values = present if values is None else np.unique(np.concatenate([np.asarray(values, dtype=r.dtype), present]))
+    return [(int(v), np.flatnonzero(r != v), np.flatnonzero(r == v)) for v in values.tolist()]
+
+
+class NoUsableFold(DataError):
+    """Cross-validation was asked for, but no fold can be scored (the message says why)."""
+
+
 def cross_val_predict(estimator, X, y, repetitions) -> np.ndarray:
     """Out-of-fold predictions: each repetition predicted by a clone fitted on the others."""
     X = np.asarray(X)

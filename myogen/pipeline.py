@@ -8,22 +8,27 @@ carries nothing new between 50 Hz samples, and fewer samples keep kNN fast).
 
 from __future__ import annotations
 
+import math
+import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
 
 from .baselines import RFFRidgeClassifier, RidgeClassifier
-from .crossval import leave_one_repetition_out
+from .crossval import NoUsableFold, repetition_folds
 from .envelope import RAW_PER_Q31, LowpassDesign, envelope_fixed, envelope_float
-from .errors import ParameterError
+from .errors import DataError, ParameterError
+from .limits import (MAX_FEATURE_RATE_HZ, MAX_K, MAX_PRESENTATIONS, MAX_PROTOTYPES, MAX_REDUCTION_WORK,
+                     MAX_RFF_COMPONENTS, MAX_RIDGE_ALPHA, MAX_SEED, MAX_SETTLE_S, MIN_FEATURE_RATE_HZ,
+                     MIN_LEARNING_RATE)
 from .knn import KNNClassifier, knn_sweep_accuracy, mahalanobis_map
 from .metrics import active_error, balanced_accuracy, confusion_matrix, instability
 from .model import METRICS, Model
 from .normalization import check_normalization, normalize
 from .proportional import RestGate, check_gate_parameters, magnitude
-from .recording import Recording, check_repetitions, settle_mask
-from .reduction import DSM, LVQ3
+from .recording import Recording, settle_mask
+from .reduction import DSM, INITS, ITERATION_UNITS, LVQ3
 
 METHODS = ("knn", "dsm-knn", "lvq3-knn", "rr", "rr-rff")
 #: Metrics for offline evaluation only; the firmware implements METRICS.
@@ -31,6 +36,37 @@ OFFLINE_METRICS = ("mahalanobis",)
 WEIGHTINGS = ("uniform", "inv_sqrt", "inverse", "inv_square", "inv_cube")
 REDUCTIONS = ("dsm", "lvq3", "none")
 REDUCTION_OF_METHOD = {"knn": "none", "dsm-knn": "dsm", "lvq3-knn": "lvq3"}
+
+
+# The limits (what an option may cost) live in myogen.limits, quoted by --help.
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _limit(v) -> str:
+    return str(v) if isinstance(v, int) else f"{v:g}"
+
+
+def _in_range(option: str, value, lo, hi, what: str = "a number", lo_open: bool = False,
+              hi_open: bool = False, integer: bool = False, why: str = "") -> None:
+    """Refuse ``value`` outside [lo, hi] (ends open when asked), NaN and the wrong type, naming the option."""
+    ok = _is_int(value) if integer else _is_number(value)
+    try:
+        ok = ok and (integer or math.isfinite(float(value)))
+    except OverflowError:  # an int beyond float range
+        ok = False
+    if ok:
+        ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+    if not ok:
+        left, right = "(" if lo_open else "[", ")" if hi_open else "]"
+        raise ParameterError(f"{option} must be {what} in {left}{_limit(lo)}, {_limit(hi)}{right}{why}, "
+                             f"got {value!r}")
 
 
 @dataclass
@@ -61,6 +97,7 @@ class TrainingConfig:
     rff_alpha: float = 1.0
 
     def check(self) -> None:
+        """Refuse impossible or absurdly costly values; needs no data, allocates nothing."""
         check_normalization(self.normalize)
         check_gate_parameters(self.gain, self.offset_divisor)
         if self.metric not in METRICS + OFFLINE_METRICS:
@@ -71,16 +108,50 @@ class TrainingConfig:
             raise ParameterError(f"--reduction must be one of {', '.join(REDUCTIONS)}, got {self.reduction!r}")
         if self.envelope not in ("fixed", "float"):
             raise ParameterError(f"--envelope must be fixed or float, got {self.envelope!r}")
-        if not (self.feature_rate > 0 and np.isfinite(self.feature_rate)):
-            raise ParameterError(f"--feature-rate must be positive, got {self.feature_rate}")
-        if self.iterations < 1:
-            raise ParameterError(f"--iterations must be at least 1, got {self.iterations}")
-        if self.prototypes is not None and self.prototypes < 1:
-            raise ParameterError(f"--prototypes must be at least 1, got {self.prototypes}")
-        if not (0 < self.learning_rate < 1):
-            raise ParameterError(f"--learning-rate must lie in (0, 1), got {self.learning_rate}")
-        if self.k < 1:
-            raise ParameterError(f"--k must be at least 1, got {self.k}")
+        for name, value, choices in (("--iteration-unit", self.iteration_unit, ITERATION_UNITS),
+                                     ("--init", self.init, INITS), ("--weighting", self.weighting, WEIGHTINGS)):
+            if value not in choices:
+                raise ParameterError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+        _in_range("--settle", self.settle, 0, MAX_SETTLE_S, "a number of seconds")
+        _in_range("--feature-rate", self.feature_rate, MIN_FEATURE_RATE_HZ, MAX_FEATURE_RATE_HZ, "a rate (Hz)")
+        _in_range("cutoff_hz", self.cutoff_hz, 0, MAX_FEATURE_RATE_HZ, "a frequency (Hz)", lo_open=True)
+        _in_range("--iterations", self.iterations, 1, MAX_PRESENTATIONS, "an integer", integer=True)
+        if self.prototypes is not None:
+            _in_range("--prototypes", self.prototypes, 1, MAX_PROTOTYPES, "an integer", integer=True,
+                      why=" (the firmware's prototype index is a uint16_t)")
+        _in_range("--learning-rate", self.learning_rate, MIN_LEARNING_RATE, 1, "a number", hi_open=True)
+        _in_range("window", self.window, 0, 1, "a number", lo_open=True, hi_open=True)
+        _in_range("epsilon", self.epsilon, 0, 1, "a number")
+        _in_range("--k", self.k, 1, MAX_K, "an integer", integer=True)
+        _in_range("--seed", self.seed, 0, MAX_SEED, "an integer", integer=True)
+        _in_range("rr_alpha", self.rr_alpha, 0, MAX_RIDGE_ALPHA, "a number")
+        _in_range("rff_alpha", self.rff_alpha, 0, MAX_RIDGE_ALPHA, "a number")
+        _in_range("rff_components", self.rff_components, 1, MAX_RFF_COMPONENTS, "an integer", integer=True)
+
+    def n_prototypes(self, n_gestures: int) -> int:
+        return n_gestures if self.prototypes is None else int(self.prototypes)
+
+    def check_cost(self, n_frames: int, n_gestures: int, reduction: str | None = None) -> None:
+        """Refuse a prototype reduction on ``n_frames`` training frames beyond the stated limits.
+
+        Called once the number of training frames is known and before the
+        reducer builds its presentation order (its largest allocation).
+        """
+        if (reduction or self.reduction) == "none":
+            return
+        presentations = self.iterations * n_frames if self.iteration_unit == "pass" else self.iterations
+        if presentations > MAX_PRESENTATIONS:
+            raise ParameterError(
+                f"--iterations {self.iterations} ({self.iteration_unit}) over {n_frames} training frames is "
+                f"{presentations:.3g} presentations; the limit is {MAX_PRESENTATIONS:.0e} "
+                "(the presentation order is held in memory)"
+            )
+        work = presentations * self.n_prototypes(n_gestures)
+        if work > MAX_REDUCTION_WORK:
+            raise ParameterError(
+                f"--iterations {self.iterations} x --prototypes {self.n_prototypes(n_gestures)} over {n_frames} "
+                f"training frames is {work:.3g} distance evaluations; the limit is {MAX_REDUCTION_WORK:.0e}"
+            )
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -97,6 +168,8 @@ class Features:
     design: LowpassDesign
     frames_total: int = 0
     extra: dict = field(default_factory=dict)
+    #: gesture -> the repetitions it was recorded in, before the settle trim (to say why a fold is skipped)
+    recorded: dict = field(default_factory=dict)
 
     @property
     def rest_index(self) -> int | None:
@@ -108,29 +181,92 @@ def compute_envelope(rec: Recording, design: LowpassDesign, kind: str = "fixed")
     return fn(rec.emg, design, rec.segments)
 
 
+def feature_step(sample_rate: float, feature_rate: float) -> int:
+    """Every how many frames one is kept for training (``feature_rate`` is checked, so this is finite)."""
+    return max(1, int(round(sample_rate / feature_rate)))
+
+
+def _longest_run_s(rec: Recording, gesture: int) -> float:
+    """The longest unbroken stretch of one gesture (seconds): what --settle must stay below."""
+    boundary = np.ones(rec.n_frames + 1, dtype=bool)
+    boundary[1:-1] = (np.diff(rec.labels) != 0) | (np.diff(rec.segments) != 0)
+    starts = np.flatnonzero(boundary[:-1])
+    lengths = np.diff(np.flatnonzero(boundary))
+    mine = lengths[rec.labels[starts] == gesture]
+    return float(mine.max()) / rec.sample_rate if mine.size else 0.0
+
+
+def _check_every_gesture_kept(rec: Recording, config: TrainingConfig, settled: np.ndarray,
+                              kept: np.ndarray) -> None:
+    """The model needs every gesture: say which option left one without frames."""
+    for i, g in enumerate(rec.gestures):
+        if np.any(rec.labels[kept] == i):
+            continue
+        if not np.any(rec.labels[settled] == i):
+            raise ParameterError(
+                f"gesture {g!r} has no frames left after the --settle {config.settle:g} s trim "
+                f"(its longest stretch is {_longest_run_s(rec, i):.3g} s); lower --settle"
+            )
+        raise ParameterError(
+            f"gesture {g!r} has no frames left at --feature-rate {config.feature_rate:g} Hz "
+            f"(after the --settle {config.settle:g} s trim); raise --feature-rate"
+        )
+
+
+def check_prototype_shares(counts, gestures: tuple[str, ...], config: TrainingConfig) -> str | None:
+    """Why ``counts`` training frames per gesture cannot hold the --prototypes, or None.
+
+    Extra prototypes are drawn from a class's own samples, so each gesture
+    needs at least its (rounded-up) share of them; stated without the random
+    draw so the answer does not depend on the seed.
+    """
+    n_classes = len(gestures)
+    m = config.n_prototypes(n_classes)
+    if m < n_classes:
+        return (f"--prototypes {m} is fewer than the {n_classes} gestures: every gesture needs at least "
+                "one prototype")
+    drawn = -(-m // n_classes) if config.init == "random" else -(-(m - n_classes) // n_classes)
+    for g, c in zip(gestures, counts):
+        if c < drawn:
+            return (f"gesture {g!r} has {int(c)} training frame(s), fewer than the {drawn} that --prototypes {m} "
+                    f"(init {config.init}) draws from it")
+    return None
+
+
 def extract_features(rec: Recording, config: TrainingConfig) -> Features:
-    """Envelope every frame, then keep settled frames at ``feature_rate``."""
+    """Envelope every frame, then keep settled frames at ``feature_rate``.
+
+    Checks what the model needs (every gesture keeps frames, the reduction's
+    cost is within the limits) before the envelope is computed. How many
+    repetitions there are is the cross-validation's business, not this one's
+    (``train --no-cv`` works on a single repetition).
+    """
     config.check()
-    check_repetitions(rec)
+    if len(rec.gestures) < 2:
+        where = f" in {', '.join(rec.sources)}" if rec.sources else ""
+        raise DataError(f"the data{where} has only one gesture ({', '.join(map(repr, rec.gestures)) or 'none'}); "
+                        "a classifier needs at least 2")
+    settled = settle_mask(rec, config.settle)
+    keep = settled & ((np.arange(rec.n_frames) % feature_step(rec.sample_rate, config.feature_rate)) == 0)
+    _check_every_gesture_kept(rec, config, settled, keep)
+    labels = rec.labels[keep]
+    config.check_cost(len(labels), len(rec.gestures))
+    if config.reduction != "none":
+        short = check_prototype_shares(np.bincount(labels, minlength=len(rec.gestures)), rec.gestures, config)
+        if short:
+            raise ParameterError(short)
     design = LowpassDesign(sample_rate=rec.sample_rate, cutoff_hz=config.cutoff_hz)
     env = compute_envelope(rec, design, config.envelope)
-    keep = settle_mask(rec, config.settle)
-    step = max(1, int(round(rec.sample_rate / config.feature_rate)))
-    keep &= (np.arange(rec.n_frames) % step) == 0
-    feats = Features(
+    return Features(
         envelope=env[keep],
-        labels=rec.labels[keep],
+        labels=labels,
         repetitions=rec.repetitions[keep],
         gestures=rec.gestures,
         design=design,
         frames_total=rec.n_frames,
+        recorded={g: tuple(np.unique(rec.repetitions[rec.labels == i]).tolist())
+                  for i, g in enumerate(rec.gestures)},
     )
-    missing = [g for i, g in enumerate(rec.gestures) if not np.any(feats.labels == i)]
-    if missing:
-        raise ParameterError(
-            f"--settle {config.settle}: no frames of {', '.join(missing)} are left after trimming"
-        )
-    return feats
 
 
 # -- fitting ---------------------------------------------------------------
@@ -154,6 +290,7 @@ def fit_prototypes(x: np.ndarray, y: np.ndarray, kind: str, config: TrainingConf
     """Prototypes and their labels; ``none`` keeps every training sample."""
     if kind == "none":
         return x.copy(), y.copy()
+    config.check_cost(len(x), len(np.unique(y)), kind)
     reducer = _reducer(kind, config).fit(x, y)
     return reducer.prototypes_, reducer.prototype_labels_
 
@@ -222,6 +359,64 @@ def _scores(y_true, y_pred) -> dict:
     }
 
 
+def _unscorable(feats: Features, config: TrainingConfig, rep: int, tr, te, reduced: bool) -> str | None:
+    """Why the fold testing repetition ``rep`` cannot be scored, or None."""
+    trim = f"after the {config.settle:g} s settle trim"
+    if te.size == 0:
+        return f"no frames of repetition {rep} left {trim}"
+    if tr.size == 0:
+        return f"no training data (repetition {rep} is the only one)"
+    counts = np.bincount(feats.labels[tr], minlength=len(feats.gestures))
+    for g, c in zip(feats.gestures, counts):
+        if c:
+            continue
+        if feats.recorded and not [r for r in feats.recorded.get(g, ()) if r != rep]:
+            return f"{g!r} was recorded only in repetition {rep}, so its training data has no {g!r} frames"
+        return f"no {g!r} frames left in its training data {trim}"
+    short = check_prototype_shares(counts, feats.gestures, config) if reduced else None
+    return f"in its training data, {short}" if short else None
+
+
+def plan_folds(feats: Features, config: TrainingConfig, reduced: bool = True) -> tuple[list, list[dict]]:
+    """Leave-one-repetition-out folds that can be scored, and the skipped ones with why.
+
+    One fold per repetition recorded (before the trim), in sorted order,
+    numbered from 1; repetition numbers need not be 0..R-1, and gestures may
+    have different repetition sets (a gesture absent from a test repetition
+    is simply not scored there). A fold is skipped when its test block is
+    empty or its training block lacks a gesture the model needs (or, with a
+    reduction, the frames its --prototypes share needs).
+    Returns ``([(fold, repetition, train_idx, test_idx), ...], [{"fold", "repetition", "reason"}, ...])``.
+    """
+    recorded = sorted({r for reps in feats.recorded.values() for r in reps})
+    usable, skipped = [], []
+    for number, (rep, tr, te) in enumerate(repetition_folds(feats.repetitions, recorded or None), start=1):
+        why = _unscorable(feats, config, rep, tr, te, reduced)
+        if why:
+            skipped.append({"fold": number, "repetition": rep, "reason": why})
+        else:
+            usable.append((number, rep, tr, te))
+    return usable, skipped
+
+
+def usable_folds(feats: Features, config: TrainingConfig, reduced: bool = True) -> tuple[list, list[dict]]:
+    """:func:`plan_folds` with a warning per skipped fold; :class:`NoUsableFold` if none is left."""
+    usable, skipped = plan_folds(feats, config, reduced)
+    for s in skipped:
+        warnings.warn(f"fold {s['fold']} (repetition {s['repetition']}) skipped: {s['reason']}", stacklevel=3)
+    if not usable:
+        if skipped:
+            first = skipped[0]
+            more = f" (and {len(skipped) - 1} more, see the warnings)" if len(skipped) > 1 else ""
+            why = f"fold {first['fold']} (repetition {first['repetition']}): {first['reason']}{more}"
+        else:
+            why = "there are no training frames"
+        exc = NoUsableFold(f"no leave-one-repetition-out fold can be scored: {why}")
+        exc.skipped = skipped
+        raise exc
+    return [(tr, te) for _, _, tr, te in usable], skipped
+
+
 def evaluate(
     feats: Features,
     config: TrainingConfig,
@@ -237,12 +432,22 @@ def evaluate(
     folds), active error and instability. For the 1-NN methods also the
     accuracy of the quantised model on the same folds (``accuracy_fixed``):
     what the firmware would score, to state what quantisation costs.
+
+    Folds that cannot be scored (see :func:`plan_folds`) are skipped with a
+    warning each and listed under ``skipped_folds``; ``folds`` counts the
+    scored ones. :class:`~myogen.crossval.NoUsableFold` when none is left.
     """
     config.check()
     for m in methods:
         if m not in METHODS:
             raise ParameterError(f"--methods: unknown method {m!r} (choose from {', '.join(METHODS)})")
-    folds = leave_one_repetition_out(feats.repetitions)
+    reductions = {REDUCTION_OF_METHOD[m] for m in methods if m in REDUCTION_OF_METHOD} - {"none"}
+    for kind in sorted(reductions):
+        config.check_cost(len(feats.labels), len(feats.gestures), kind)
+    folds, skipped = usable_folds(feats, config, reduced=bool(reductions))
+    if "knn" in methods and config.k > min(len(tr) for tr, _ in folds):
+        raise ParameterError(f"--k {config.k} is more than the {min(len(tr) for tr, _ in folds)} frames of the "
+                             "smallest training fold")
     n_classes = len(feats.gestures)
     rest = feats.rest_index
     x_all = normalize(feats.envelope, config.normalize)
@@ -302,6 +507,7 @@ def evaluate(
         "methods": results,
         "gestures": list(feats.gestures),
         "folds": len(folds),
+        "skipped_folds": skipped,
         "frames": int(len(feats.labels)),
         "parameters": config.to_dict(),
     }
@@ -323,7 +529,7 @@ def k_sweep(
     """
     config.check()
     metrics = metrics or (config.metric,)
-    folds = leave_one_repetition_out(feats.repetitions)
+    folds, _ = usable_folds(feats, config, reduced=False)
     x_all = normalize(feats.envelope, config.normalize)
     n_max = min(len(tr) for tr, _ in folds)
     ks = np.arange(1, n_max + 1)

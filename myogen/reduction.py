@@ -69,6 +69,7 @@ from . import kernels
 from .errors import DataError, ParameterError
 from .estimator import BaseEstimator, ClassifierMixin, check_labels, check_X
 from .knn import nearest_index
+from .limits import MAX_PRESENTATIONS
 
 INITS = ("mean", "median", "random")
 ITERATION_UNITS = ("pass", "sample")
@@ -111,8 +112,11 @@ def _shares(total: int, n_classes: int, rng: Generator) -> np.ndarray:
 
 
 def initial_prototypes(X: np.ndarray, y_enc: np.ndarray, n_classes: int, n_prototypes: int,
-                       init: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Initial prototypes (M, D) and their class indices (M,), grouped by class."""
+                       init: str, seed: int, classes=None) -> tuple[np.ndarray, np.ndarray]:
+    """Initial prototypes (M, D) and their class indices (M,), grouped by class.
+
+    ``classes`` (the label of each class index) only names a class in an error.
+    """
     rng = _rng(seed, 0)
     members = [np.flatnonzero(y_enc == c) for c in range(n_classes)]
     if init == "random":
@@ -126,8 +130,8 @@ def initial_prototypes(X: np.ndarray, y_enc: np.ndarray, n_classes: int, n_proto
     for c, idx in enumerate(members):
         if picks[c] > idx.size:
             raise ParameterError(
-                f"--prototypes {n_prototypes}: class #{c} (in label order) would need {picks[c]} samples for its "
-                f"prototypes (init {init!r}) but has {idx.size}"
+                f"--prototypes {n_prototypes}: class {classes[c] if classes is not None else c!r} would need "
+                f"{picks[c]} samples for its prototypes (init {init!r}) but has {idx.size}"
             )
         if centres is not None:
             protos.append(centres[c][None, :])
@@ -285,10 +289,16 @@ class _PrototypeReduction(ClassifierMixin, BaseEstimator):
                 f"--prototypes {M} is fewer than the {n_classes} classes: every class "
                 "needs at least one prototype"
             )
+        n_present = int(self.iterations) * X.shape[0] if self.iteration_unit == "pass" else int(self.iterations)
+        if n_present > MAX_PRESENTATIONS:  # refused before the order is allocated
+            raise ParameterError(
+                f"--iterations {self.iterations} ({self.iteration_unit}) over {X.shape[0]} samples is "
+                f"{n_present:.3g} presentations; the limit is {MAX_PRESENTATIONS:.0e}"
+            )
         # Private, contiguous copies: the caller's arrays are never written to.
         Xc = np.array(X, dtype=np.float64, order="C", copy=True)
         yc = np.ascontiguousarray(y_enc, dtype=np.int32)
-        W, wlab = initial_prototypes(Xc, yc, n_classes, M, self.init, int(self.seed))
+        W, wlab = initial_prototypes(Xc, yc, n_classes, M, self.init, int(self.seed), classes.tolist())
         order = presentation_order(Xc.shape[0], int(self.iterations), self.iteration_unit,
                                    int(self.seed))
         backend = _resolve_backend(self.backend)

@@ -1,0 +1,21 @@
+"""What a training option may cost: the limits, stated once.
+
+:meth:`myogen.pipeline.TrainingConfig.check` refuses values beyond them
+before any data is loaded, and ``check_cost`` refuses a prototype reduction
+whose cost on the loaded frames is beyond them before it allocates. The
+CLI's ``--help`` and docs/data-formats.md quote these constants. (A module
+of its own, without imports, so ``myogen --help`` need not load numpy and
+scipy to print them.)
+"""
+
+MAX_SETTLE_S = 60.0  # longer than any gesture hold in a calibration recording
+MIN_FEATURE_RATE_HZ = 0.01  # one training frame per 100 s
+MAX_FEATURE_RATE_HZ = 10_000.0  # above the recording's rate every frame is used anyway
+MAX_PROTOTYPES = 0xFFFE  # the firmware's prototype index is a uint16_t, 0xFFFF reserved
+MAX_PRESENTATIONS = 10**8  # the presentation order is held in memory, 8 bytes each (800 MB)
+MAX_REDUCTION_WORK = 10**10  # presentations x prototypes distance evaluations per fit
+MIN_LEARNING_RATE = 1e-9  # smaller moves nothing in float64 (a subnormal rate is a typo)
+MAX_SEED = 2**63 - 1  # a 64-bit seed
+MAX_K = 10**6
+MAX_RFF_COMPONENTS = 10_000  # the random-feature matrix is frames x components floats
+MAX_RIDGE_ALPHA = 1e12
