@@ -64,3 +64,15 @@ def test_cross_val_with_dsm():
     mean, per_fold = cross_val_accuracy(DSM(iterations=5), X, y, reps)
     assert per_fold.shape == (4,) and mean == 1.0
     np.testing.assert_array_equal(cross_val_predict(DSM(iterations=5), X, y, reps), y)
+
+
+def test_repetition_folds_accept_gaps_and_name_empty_blocks():
+    from myogen.crossval import repetition_folds
+
+    reps = np.array([7, 7, 2, 2, 9])
+    folds = repetition_folds(reps, values=[2, 5, 7, 9])
+    assert [r for r, _, _ in folds] == [2, 5, 7, 9]  # sorted values, gaps kept as they are
+    by_rep = {r: (tr.tolist(), te.tolist()) for r, tr, te in folds}
+    assert by_rep[5] == ([0, 1, 2, 3, 4], [])  # recorded, but nothing left: an empty test block
+    assert by_rep[7] == ([2, 3, 4], [0, 1])
+    assert repetition_folds(np.array([4, 4]))[0][1].size == 0  # one repetition: nothing to train on
