@@ -142,3 +142,14 @@ def test_train_skips_the_fold_the_settle_trim_emptied(tmp_path):
     result = run_cli("train", src, "--out", tmp_path / "m", *TRAIN)
     assert_warned(result, "fold 1 (repetition 0) skipped", "no 'rest' frames", "0.5 s settle trim")
     assert "fold 2" not in result.output and "cross-validated (1 folds" in result.output
+
+
+def test_help_states_the_limits():
+    from myogen.limits import MAX_K, MAX_REDUCTION_WORK, MAX_SETTLE_S, MIN_FEATURE_RATE_HZ, MIN_LEARNING_RATE
+
+    train = " ".join(run_cli("train", "--help").output.split())
+    for text in (f"0 to {MAX_SETTLE_S:g} s", f"{MIN_FEATURE_RATE_HZ:g} to", f"at most {MAX_PROTOTYPES}",
+                 f"1 to {MAX_PRESENTATIONS:.0e}", f"{MAX_REDUCTION_WORK:.0e} distance evaluations",
+                 f"{MIN_LEARNING_RATE:g} to below 1", f"0 to {MAX_SEED}"):
+        assert text in train, text
+    assert f"1 to {MAX_K:.0e}" in " ".join(run_cli("evaluate", "--help").output.split())

@@ -214,11 +214,17 @@ def settle_mask(rec: Recording, seconds: float) -> np.ndarray:
 
 
 def check_repetitions(rec: Recording, minimum: int = 2) -> None:
-    """Every gesture needs at least ``minimum`` repetitions for block-wise CV."""
+    """Every gesture was recorded in at least ``minimum`` repetitions (any numbers, gaps allowed).
+
+    A data-quality check, not a training requirement: cross-validation skips
+    the folds it cannot score (:func:`myogen.pipeline.plan_folds`) and
+    ``train --no-cv`` works on one repetition.
+    """
     for gi, g in enumerate(rec.gestures):
         reps = np.unique(rec.repetitions[rec.labels == gi])
         if len(reps) < minimum:
+            found = f" ({', '.join(str(r) for r in reps.tolist())})" if len(reps) else ""
             raise DataError(
-                f"gesture {g!r} has {len(reps)} repetition(s); leave-one-repetition-out "
-                f"cross-validation needs at least {minimum}"
+                f"gesture {g!r} was recorded in {len(reps)} repetition(s){found}; "
+                f"leave-one-repetition-out cross-validation needs at least {minimum}"
             )
