@@ -11,6 +11,8 @@ before the reduction allocates anything.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -142,6 +144,26 @@ def test_train_skips_the_fold_the_settle_trim_emptied(tmp_path):
     result = run_cli("train", src, "--out", tmp_path / "m", *TRAIN)
     assert_warned(result, "fold 1 (repetition 0) skipped", "no 'rest' frames", "0.5 s settle trim")
     assert "fold 2" not in result.output and "cross-validated (1 folds" in result.output
+    evaluation = json.loads((tmp_path / "m" / "model.json").read_text())["evaluation"]
+    assert evaluation["folds"] == 1 and [f["repetition"] for f in evaluation["skipped_folds"]] == [0]
+    assert "'rest'" in evaluation["skipped_folds"][0]["reason"]
+
+
+def test_evaluate_json_records_the_skipped_folds(tmp_path):
+    src = _csv(tmp_path / "rec.csv", SHORT_REST)
+    result = run_cli("evaluate", src, "--methods", "knn,rr", "--json", tmp_path / "r.json", "--quiet")
+    assert_warned(result, "fold 1 (repetition 0) skipped")
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert data["folds"] == 1 and data["skipped_folds"][0]["fold"] == 1
+    assert [f["repetition"] for f in data["methods"]["knn"]["folds"]] == [1]
+
+
+def test_train_with_no_usable_fold_records_why_in_the_model(tmp_path):
+    src = _csv(tmp_path / "rec.csv", [("rest", 3, 0, 400), ("fist", 60, 1, 400)])
+    result = run_cli("train", src, "--out", tmp_path / "m", *TRAIN)
+    assert_warned(result, "no leave-one-repetition-out fold can be scored", "without cross-validation")
+    evaluation = json.loads((tmp_path / "m" / "model.json").read_text())["evaluation"]
+    assert evaluation["folds"] == 0 and len(evaluation["skipped_folds"]) == 2
 
 
 def test_help_states_the_limits():
