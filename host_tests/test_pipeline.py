@@ -7,9 +7,11 @@ import warnings
 import numpy as np
 import pytest
 
+from myogen.crossval import NoUsableFold
+from myogen.envelope import LowpassDesign
 from myogen.errors import ParameterError
 from myogen.importers import demo_path, load
-from myogen.pipeline import TrainingConfig, evaluate, extract_features, fit_model, k_sweep
+from myogen.pipeline import Features, TrainingConfig, evaluate, extract_features, fit_model, k_sweep, plan_folds
 from myogen.recording import settle_mask
 
 
@@ -116,9 +118,6 @@ def test_settle_costs_points_on_myo_readings(shared_datasets, session):
 
 
 # -- folds that cannot be scored (issue 6 item 10) ---------------------------------------------
-from myogen.crossval import NoUsableFold  # noqa: E402
-from myogen.envelope import LowpassDesign  # noqa: E402
-from myogen.pipeline import Features, plan_folds  # noqa: E402
 
 CENTRES = {"rest": 2.0, "fist": 40.0, "flexion": 20.0}
 
@@ -244,8 +243,11 @@ def test_cost_is_refused_before_the_reduction_allocates(demo_features, monkeypat
     import myogen.reduction as reduction
 
     monkeypatch.setattr(reduction, "presentation_order", lambda *a: pytest.fail("allocated"))
+    from myogen.limits import MAX_PRESENTATIONS
+
     n = len(demo_features.labels)
-    with pytest.raises(ParameterError, match="presentations; the limit is 1e\\+08"):
-        evaluate(demo_features, TrainingConfig(iterations=10**8 // n + 1), ("dsm-knn",))
+    limit = f"presentations; the limit is {MAX_PRESENTATIONS:.0e}".replace("+", "\\+")
+    with pytest.raises(ParameterError, match=limit):
+        evaluate(demo_features, TrainingConfig(iterations=MAX_PRESENTATIONS // n + 1), ("dsm-knn",))
     with pytest.raises(ParameterError, match="distance evaluations; the limit is 1e\\+10"):
         fit_model(demo_features, TrainingConfig(iteration_unit="sample", iterations=10**7, prototypes=2000))

@@ -150,7 +150,8 @@ def model_options(fn):
                           f"presentations x prototypes exceeds {MAX_REDUCTION_WORK:.0e} distance evaluations."),
         click.option("--iteration-unit", type=click.Choice(["pass", "sample"]), default="pass", show_default=True,
                      help="What one iteration is: a pass over all samples (the paper) or one sample (KEEL)."),
-        click.option("--learning-rate", type=float, default=0.01, show_default=True, help=f"DSM/LVQ3 learning rate, {MIN_LEARNING_RATE:g} to below 1."),
+        click.option("--learning-rate", type=float, default=0.01, show_default=True,
+                     help=f"DSM/LVQ3 learning rate, {MIN_LEARNING_RATE:g} to below 1."),
         click.option("--init", type=click.Choice(["mean", "median", "random"]), default="mean", show_default=True,
                      help="Prototype initialisation: class means, class medians or stratified random samples."),
         click.option("--metric", type=click.Choice(["euclidean", "manhattan", "chebyshev", "mahalanobis"]),
@@ -163,7 +164,8 @@ def model_options(fn):
                      help="Rest gate: rest when the magnitude is below gain x mean rest magnitude; 0 disables."),
         click.option("--offset-divisor", type=float, default=5.0, show_default=True,
                      help="Proportional scale starts at threshold / offset-divisor."),
-        click.option("--seed", type=int, default=0, show_default=True, help=f"Seed for shuffles and random init, 0 to {MAX_SEED}."),
+        click.option("--seed", type=int, default=0, show_default=True,
+                     help=f"Seed for shuffles and random init, 0 to {MAX_SEED}."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -414,8 +416,9 @@ def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @data_options
 @model_options
-@click.option("--k", "k", type=int, default=1, show_default=True, help=f"k of the knn method (the others use 1-NN), 1 to {MAX_K:.0e} and at most the "
-                   "smallest training fold.")
+@click.option("--k", "k", type=int, default=1, show_default=True,
+              help=f"k of the knn method (the others use 1-NN), 1 to {MAX_K:.0e} and at most the smallest "
+                   "training fold.")
 @click.option("--weighting", type=click.Choice(["uniform", "inv_sqrt", "inverse", "inv_square", "inv_cube"]),
               default="uniform", show_default=True, help="Neighbour weighting of the knn method: 1, 1/sqrt(d), "
               "1/d, 1/d^2 or 1/d^3.")

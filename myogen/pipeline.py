@@ -529,7 +529,9 @@ def k_sweep(
     """
     config.check()
     metrics = metrics or (config.metric,)
-    folds, _ = usable_folds(feats, config, reduced=False)
+    folds = [(tr, te) for _, _, tr, te in plan_folds(feats, config, reduced=False)[0]]  # evaluate warned
+    if not folds:
+        usable_folds(feats, config, reduced=False)  # raises, saying why
     x_all = normalize(feats.envelope, config.normalize)
     n_max = min(len(tr) for tr, _ in folds)
     ks = np.arange(1, n_max + 1)
