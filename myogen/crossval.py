@@ -39,8 +39,9 @@ def leave_one_repetition_out(repetitions) -> list[tuple[np.ndarray, np.ndarray]]
     r = _reps(repetitions)
     values = np.unique(r)
     if values.size < 2:
+        found = f": repetition {values[0]}" if values.size else ""
         raise DataError(
-            f"leave-one-repetition-out needs at least 2 distinct repetitions (found {values.size})"
+            f"leave-one-repetition-out needs at least 2 distinct repetitions (found {values.size}{found})"
         )
     ids = fold_ids(r)
     return [(np.flatnonzero(ids != f), np.flatnonzero(ids == f)) for f in range(values.size)]
