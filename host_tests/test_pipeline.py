@@ -251,3 +251,21 @@ def test_cost_is_refused_before_the_reduction_allocates(demo_features, monkeypat
         evaluate(demo_features, TrainingConfig(iterations=MAX_PRESENTATIONS // n + 1), ("dsm-knn",))
     with pytest.raises(ParameterError, match="distance evaluations; the limit is 1e\\+10"):
         fit_model(demo_features, TrainingConfig(iteration_unit="sample", iterations=10**7, prototypes=2000))
+
+
+def test_real_session_with_different_repetition_sets(shared_datasets):
+    """19999-2: extension (and rest) have a 7th repetition the other gestures lack; it is a fold of its own."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the session's one malformed line
+        rec = load(shared_datasets / "myo-readings-subset" / "_readings_right_hand" / "19999-2")
+    cfg = TrainingConfig(feature_rate=10.0)
+    feats = extract_features(rec, cfg)
+    assert feats.recorded["extension"] == tuple(range(7)) and feats.recorded["fist"] == tuple(range(6))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no fold is skipped
+        r = evaluate(feats, cfg, ("dsm-knn",), with_fixed=False)
+    folds = r["methods"]["dsm-knn"]["folds"]
+    assert [f["repetition"] for f in folds] == list(range(7)) and r["skipped_folds"] == []
+    last = feats.labels[feats.repetitions == 6]
+    assert set(feats.gestures[i] for i in np.unique(last)) <= {"rest", "extension"}
+    assert folds[6]["test_frames"] == len(last)
