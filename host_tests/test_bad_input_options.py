@@ -54,6 +54,8 @@ COSTLY = [
     ("prototypes-more-than-a-gesture-has", ["--prototypes", 60000, "--iterations", 1],
      ["--prototypes", "60000", "gesture", "training frame"]),
     ("settle-empties-every-gesture", ["--settle", 30], ["--settle", "30", "gesture", "no frames left"]),
+    ("reduction-none-beyond-firmware-prototypes", ["--reduction", "none", "--feature-rate", 200, "--settle", 0],
+     ["--reduction none", "training frames", str(MAX_PROTOTYPES)]),
     ("feature-rate-empties-a-gesture", ["--feature-rate", "0.01"], ["--feature-rate", "0.01", "gesture"]),
 ]
 

@@ -309,6 +309,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     try:
         rec, paths = _load(sources, fmt, gestures, progress)
         feats = extract_features(rec, config)
+        config.check_deployable(len(feats.labels))  # before the CV, which may take a while
         progress(f"{len(feats.labels)} training frames after a {config.settle:g} s settle trim at "
                  f"{config.feature_rate:g} Hz")
         method = {v: k for k, v in REDUCTION_OF_METHOD.items()}[config.reduction]

@@ -131,6 +131,14 @@ class TrainingConfig:
     def n_prototypes(self, n_gestures: int) -> int:
         return n_gestures if self.prototypes is None else int(self.prototypes)
 
+    def check_deployable(self, n_frames: int) -> None:
+        """The firmware model's prototypes fit its uint16_t index (--reduction none keeps every frame)."""
+        if self.reduction == "none" and n_frames > MAX_PROTOTYPES:
+            raise ParameterError(
+                f"--reduction none keeps every one of the {n_frames} training frames as a prototype; the firmware "
+                f"holds at most {MAX_PROTOTYPES} (lower --feature-rate or use --reduction dsm)"
+            )
+
     def check_cost(self, n_frames: int, n_gestures: int, reduction: str | None = None) -> None:
         """Refuse a prototype reduction on ``n_frames`` training frames beyond the stated limits.
 
@@ -303,6 +311,7 @@ def fit_model(feats: Features, config: TrainingConfig, provenance: dict | None =
             f"--metric {config.metric} is for offline evaluation (myogen evaluate) only; "
             f"the firmware implements {', '.join(METRICS)}"
         )
+    config.check_deployable(len(feats.labels))
     x = normalize(feats.envelope, config.normalize)
     gate = RestGate.fit(
         magnitude(feats.envelope),
