@@ -262,7 +262,7 @@ def test_a_stale_lock_of_a_dead_run_is_taken_over(tmp_path):
 
 # -- the CLI as a process: SIGTERM, a concurrent run, SIGKILL ------------------------------------
 
-SLOW_TRAIN = ["train", "--iterations", "4000", "--no-firmware"]  # the demo, a few seconds per fold
+SLOW_TRAIN = ["train", "--iterations", "2500", "--no-firmware"]  # the demo, seconds per fold (under the presentation limit)
 
 
 def start_train(out: Path, *extra: str) -> subprocess.Popen:
