@@ -97,7 +97,9 @@ set_target_properties(${IMAGE} PROPERTIES OUTPUT_NAME "${IMAGE}" SUFFIX ".elf")
 target_link_options(${IMAGE} PRIVATE
   "-T${BOARD_DIR}/${MYOGEN_BOARD}.ld"
   "-Wl,-Map=${CMAKE_BINARY_DIR}/${IMAGE}.map,--cref"
-  "-Wl,--print-memory-usage")
+  "-Wl,--print-memory-usage"
+  # the model ids (myogen.c) are read by `myogen verify`, not by code: keep them
+  "-Wl,--undefined=myogen_model_id")
 set_property(TARGET ${IMAGE} APPEND PROPERTY LINK_DEPENDS "${BOARD_DIR}/${MYOGEN_BOARD}.ld")
 
 if(MYOGEN_BOARD STREQUAL "mk22")

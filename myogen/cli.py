@@ -196,12 +196,30 @@ def _load(sources, fmt, gestures, progress):
 
 def _provenance(rec, paths) -> dict:
     return {
-        "sources": [str(p) for p in paths],
-        "files": list(rec.sources),
+        "sources": [_source_name(p) for p in paths],
+        "files": [_file_name(f, paths) for f in rec.sources],
         "frames": rec.n_frames,
         "sample_rate": rec.sample_rate,
         "frames_per_gesture": rec.counts(),
     }
+
+
+def _source_name(path) -> str:
+    """A source as model.json records it: its own name, never the folders above it (they can name a patient)."""
+    return Path(path).resolve().name or str(path)
+
+
+def _file_name(name: str, paths) -> str:
+    """A file of a source, relative to the source (``session/3.txt``); importers' notes pass unchanged."""
+    file = Path(name)
+    if not (file.is_absolute() or file.exists()):
+        return name  # a note, e.g. where a .npz recording was cut from
+    resolved = file.resolve()
+    for p in paths:
+        root = Path(p).resolve()
+        if resolved == root or root in resolved.parents:
+            return "/".join((root.name, *resolved.relative_to(root).parts))
+    return file.name if file.is_absolute() else name
 
 
 class AtomicDir:
@@ -440,16 +458,10 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
 
 
 def _fixed_model_for(model_dir: Path):
-    from .model import load_model
-    from .quantize import FixedModel, quantize
+    """The integer model predict/verify run, once its files are shown to belong to model.json."""
+    from .artefacts import checked_fixed_model
 
-    fixed_json = model_dir / "generated" / "fixed_model.json"
-    if fixed_json.is_file():
-        try:
-            return FixedModel.from_dict(json.loads(fixed_json.read_text()))
-        except (ValueError, TypeError, KeyError) as exc:
-            raise MyogenError(f"{fixed_json}: malformed ({exc})") from None
-    return quantize(load_model(model_dir))
+    return checked_fixed_model(model_dir)
 
 
 def _stream(source: Path, fmt: str):

@@ -17,6 +17,7 @@ recording (every continuous stretch), as the device does after power-up.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +30,10 @@ from .errors import ParameterError
 #: 128 << 23 = 2**30, leaving one bit of headroom for the filter's overshoot.
 INPUT_SHIFT = 23
 RAW_PER_Q31 = float(1 << INPUT_SHIFT)
+#: Largest sample rate / cut-off ratio the Q31 biquad represents faithfully (1 Hz at
+#: 2 kHz): beyond it the rounded coefficients (b0 below ~2000 LSB) move the filter's
+#: gain by more than the quantiser's envelope margin.
+MAX_RATE_PER_CUTOFF = 2000.0
 
 
 @dataclass(frozen=True)
@@ -40,13 +45,29 @@ class LowpassDesign:
     order: int = 2
 
     def __post_init__(self) -> None:
-        if self.order != 2:
-            raise ParameterError("the envelope filter is one biquad: order must be 2")
+        if isinstance(self.order, bool) or self.order != 2:
+            raise ParameterError(f"the envelope filter is one biquad: order must be 2, got {self.order!r}")
+        for name in ("sample_rate", "cutoff_hz"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ParameterError(f"the envelope filter's {name} must be a finite number, got {value!r}")
+        if not self.sample_rate > 0:
+            raise ParameterError(f"the sample rate must be positive, got {self.sample_rate} Hz")
         if not (0 < self.cutoff_hz < self.sample_rate / 2):
             raise ParameterError(
                 f"cut-off {self.cutoff_hz} Hz must lie between 0 and half the sample rate "
                 f"({self.sample_rate / 2} Hz)"
             )
+        if self.sample_rate / self.cutoff_hz > MAX_RATE_PER_CUTOFF:
+            raise ParameterError(
+                f"cut-off {self.cutoff_hz:g} Hz is too low for {self.sample_rate:g} Hz: the sample rate may be "
+                f"at most {MAX_RATE_PER_CUTOFF:g} times the cut-off"
+            )
+        try:
+            self.q31()
+        except ValueError as exc:
+            raise ParameterError(f"the envelope filter ({self.cutoff_hz:g} Hz at {self.sample_rate:g} Hz) "
+                                 f"cannot be quantised: {exc}") from None
 
     def ba(self) -> tuple[np.ndarray, np.ndarray]:
         """Float Butterworth coefficients (scipy's design)."""

@@ -18,12 +18,23 @@ import numpy as np
 
 from . import __version__
 from .envelope import LowpassDesign
-from .errors import DataError
-from .normalization import CLAMP_RANGE, normalize
+from .errors import DataError, ParameterError
+from .fields import Fields, check_array, check_name, check_number, kind, read_document
+from .normalization import CLAMP_RANGE, NORMALIZATIONS, normalize
 from .proportional import RestGate, magnitude
 
 FORMAT_VERSION = 1
 METRICS = ("euclidean", "manhattan", "chebyshev")
+#: What the generated header accepts (its _Static_asserts): gesture index in uint8,
+#: prototype index in uint16 below MYOGEN_NO_PROTOTYPE, 1..16 channels.
+MAX_GESTURES = 255
+MAX_PROTOTYPES = 0xFFFE
+MAX_CHANNELS = 16
+#: A stored prototype coordinate beyond this is not a feature of int8 EMG
+#: (envelopes stay below ~150 raw units, normalised features below 8).
+PROTOTYPE_LIMIT = 1e4
+#: Provenance entries that name files, not data: kept in model.json, left out of the model id.
+PROVENANCE_NAMES = ("sources", "files")
 
 
 @dataclass(frozen=True)
@@ -86,55 +97,82 @@ class Model:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n"
 
     def content_hash(self) -> str:
-        """sha256 of what determines the firmware (not the evaluation notes)."""
+        """sha256 of what determines the firmware: not the evaluation notes, nor where the data was.
+
+        The names of the sources are left out so that the same data read from
+        two folders gives the same model id.
+        """
         d = self.to_dict()
         d.pop("evaluation", None)
+        d["provenance"] = {k: v for k, v in d["provenance"].items() if k not in PROVENANCE_NAMES}
         blob = json.dumps(d, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "model") -> "Model":
-        try:
-            if d.get("format") != "myogen-model":
-                raise DataError(f"{where}: not a myogen model file")
-            if int(d["format_version"]) > FORMAT_VERSION:
-                raise DataError(f"{where}: model format {d['format_version']} is newer than this myogen understands")
-            filt = d["filter"]
-            design = LowpassDesign(
-                sample_rate=float(filt["sample_rate"]),
-                cutoff_hz=float(filt["cutoff_hz"]),
-                order=int(filt["order"]),
-            )
-            prototypes = np.asarray(d["prototypes"], dtype=np.float64)
-            labels = np.asarray(d["prototype_labels"], dtype=np.int64)
-            gestures = tuple(str(g) for g in d["gestures"])
-            channels = int(d["channels"])
-            if prototypes.ndim != 2 or prototypes.shape[1] != channels or len(labels) != len(prototypes):
-                raise DataError(f"{where}: prototype table does not match {channels} channels")
-            if len(prototypes) == 0 or labels.min() < 0 or labels.max() >= len(gestures):
-                raise DataError(f"{where}: prototype labels do not index the gesture list")
-            if not np.all(np.isfinite(prototypes)):
-                raise DataError(f"{where}: prototypes contain NaN or infinite values")
-            if d["metric"] not in METRICS:
-                raise DataError(f"{where}: unknown metric {d['metric']!r}")
-            return cls(
-                gestures=gestures,
-                channels=channels,
-                design=design,
-                normalization=str(d["normalization"]),
-                metric=str(d["metric"]),
-                prototypes=prototypes,
-                prototype_labels=labels,
-                gate=RestGate.from_dict(d["gate"]),
-                parameters=dict(d.get("parameters", {})),
-                provenance=dict(d.get("provenance", {})),
-                evaluation=dict(d.get("evaluation", {})),
-                version=str(d.get("myogen_version", "")),
-            )
-        except DataError:
-            raise
-        except (KeyError, TypeError, ValueError) as exc:
-            raise DataError(f"{where}: malformed model file ({type(exc).__name__}: {exc})") from None
+        """Read a model written by :meth:`to_dict`; every field is checked (DataError naming it)."""
+        f = Fields(d, where)
+        if f.data.get("format") != "myogen-model":
+            raise DataError(f"{where}: not a myogen model file (field 'format' is not \"myogen-model\")")
+        stored_version = f.get("format_version")
+        if type(stored_version) is int and stored_version > FORMAT_VERSION:
+            raise DataError(f"{where}: model format {stored_version} is newer than this myogen "
+                            f"understands ({FORMAT_VERSION}); upgrade myogen")
+        f.int("format_version", 1, FORMAT_VERSION)
+        names = f.array("gestures", min_len=1, max_len=MAX_GESTURES)
+        gestures = tuple(check_name(g, lambda m, i=i: f.error(f"gestures[{i}]", m)) for i, g in enumerate(names))
+        for i, g in enumerate(gestures):
+            if g in gestures[:i]:
+                raise f.error(f"gestures[{i}]", f"names {g!r} a second time")
+        channels = f.int("channels", 1, MAX_CHANNELS)
+        design = _design(f.obj("filter"))
+        normalization = f.string("normalization", NORMALIZATIONS)
+        metric = f.string("metric", METRICS)
+        prototypes = _prototype_table(f, channels)
+        label_list = f.array("prototype_labels", length=len(prototypes))
+        labels = np.array([f.int("prototype_labels", 0, len(gestures) - 1, value=v, what=f"[{i}]")
+                           for i, v in enumerate(label_list)], dtype=np.int64)
+        gate = RestGate.from_dict(f.get("gate"), where, n_gestures=len(gestures))
+        version = f.data.get("myogen_version", "")
+        if not isinstance(version, str):
+            raise f.error("myogen_version", f"must be a string, got {kind(version)}")
+        return cls(
+            gestures=gestures,
+            channels=channels,
+            design=design,
+            normalization=normalization,
+            metric=metric,
+            prototypes=prototypes,
+            prototype_labels=labels,
+            gate=gate,
+            parameters=f.optional_obj("parameters"),
+            provenance=f.optional_obj("provenance"),
+            evaluation=f.optional_obj("evaluation"),
+            version=version,
+        )
+
+
+def _design(f: Fields) -> LowpassDesign:
+    """The filter from the stored design (its coefficients are recomputed, not read)."""
+    sample_rate = f.number("sample_rate", above=0.0)
+    cutoff = f.number("cutoff_hz", above=0.0)
+    order = f.int("order", 2, 2)
+    try:
+        return LowpassDesign(sample_rate=sample_rate, cutoff_hz=cutoff, order=order)
+    except ParameterError as exc:
+        raise DataError(f"{f.where}: field '{f.prefix}': {exc}") from None
+
+
+def _prototype_table(f: Fields, channels: int) -> np.ndarray:
+    rows = f.array("prototypes", min_len=1, max_len=MAX_PROTOTYPES)
+    out = np.empty((len(rows), channels), dtype=np.float64)
+    for i, row in enumerate(rows):
+        check_array(row, lambda m, i=i: f.error(f"prototypes[{i}]", m + f" (one per channel: {channels})"),
+                    length=channels)
+        for j, v in enumerate(row):
+            out[i, j] = check_number(v, lambda m, i=i, j=j: f.error(f"prototypes[{i}][{j}]", m),
+                                     lo=-PROTOTYPE_LIMIT, hi=PROTOTYPE_LIMIT)
+    return out
 
 
 def load_model(path: str | Path) -> Model:
@@ -144,11 +182,7 @@ def load_model(path: str | Path) -> Model:
         path = path / "model.json"
     if not path.is_file():
         raise DataError(f"{path}: no model file (run `myogen train` first)")
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise DataError(f"{path}: cannot read model ({exc})") from None
-    return Model.from_dict(d, where=str(path))
+    return Model.from_dict(read_document(path, "myogen model"), where=str(path))
 
 
 def nearest_prototype(x: np.ndarray, prototypes: np.ndarray, metric: str) -> np.ndarray:

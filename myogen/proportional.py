@@ -10,11 +10,17 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import DataError, ParameterError
+
+
+#: Bounds on a stored gate (raw envelope units; an int8 envelope is at most ~150).
+MAGNITUDE_LIMIT = 1e4
+GAIN_LIMIT = 1e6
 
 
 def magnitude(envelope: np.ndarray) -> np.ndarray:
@@ -103,15 +109,33 @@ class RestGate:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RestGate":
-        return cls(
-            gain=float(d["gain"]),
-            offset_divisor=float(d["offset_divisor"]),
-            rest_index=None if d["rest_index"] is None else int(d["rest_index"]),
-            rest_magnitude=float(d["rest_magnitude"]),
-            gesture_magnitude=tuple(float(v) for v in d["gesture_magnitude"]),
-        )
+    def from_dict(cls, d: dict, where: str = "model", n_gestures: int | None = None,
+                  prefix: str = "gate") -> "RestGate":
+        """Read the gate written by :meth:`to_dict`, checking every field (DataError naming it)."""
+        from .fields import Fields, check_number
 
+        f = Fields(d, where, prefix)
+        magnitudes = f.array("gesture_magnitude", min_len=1,
+                             length=n_gestures)
+        limit = MAGNITUDE_LIMIT
+        gate = cls(
+            gain=f.number("gain", lo=0.0, hi=GAIN_LIMIT),
+            offset_divisor=f.number("offset_divisor", above=0.0, hi=GAIN_LIMIT),
+            rest_index=None if f.get("rest_index") is None else f.int(
+                "rest_index", 0, len(magnitudes) - 1),
+            rest_magnitude=f.number("rest_magnitude", lo=0.0, hi=limit),
+            gesture_magnitude=tuple(
+                check_number(v, lambda m, i=i: f.error(f"gesture_magnitude[{i}]", m), lo=-limit, hi=limit)
+                for i, v in enumerate(magnitudes)),
+        )
+        # threshold and offset are derived: an edited copy would be silently ignored, so refuse it
+        for key, value in (("threshold", gate.threshold), ("offset", gate.offset)):
+            if f.has(key):
+                stored = f.number(key)
+                if not math.isclose(stored, value, rel_tol=1e-9, abs_tol=1e-12):
+                    raise f.error(key, f"is {stored:g}, but gain, rest_magnitude and offset_divisor give "
+                                       f"{value:g} (edited by hand?)")
+        return gate
 
 def check_gate_parameters(gain: float, offset_divisor: float) -> None:
     if not (np.isfinite(gain) and gain >= 0):

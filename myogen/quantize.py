@@ -133,12 +133,12 @@ class FixedModel:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n"
 
     @classmethod
-    def from_dict(cls, d: dict) -> "FixedModel":
-        d = dict(d)
-        d["prototypes"] = tuple(tuple(int(v) for v in p) for p in d["prototypes"])
-        for key in ("gestures", "coefficients", "prototype_gesture", "mmax_q23", "scale_recip", "notes"):
-            d[key] = tuple(d[key])
-        return cls(**d)
+    def from_dict(cls, d: dict, where: str = "fixed model") -> "FixedModel":
+        """Read :meth:`to_dict`'s output back; DataError (naming ``where`` and the field) unless
+        every field has its declared type, fits its C type and the quantiser's invariants hold."""
+        from .fixed_validation import fixed_model_from_dict
+
+        return fixed_model_from_dict(cls, d, where)
 
     def fingerprint(self) -> str:
         """sha256 of the integer model (what the generated C is made from)."""
