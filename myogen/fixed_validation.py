@@ -75,8 +75,7 @@ def fixed_model_from_dict(cls, d, where: str):
             if field.default is not dataclasses.MISSING or field.default_factory is not dataclasses.MISSING:
                 continue
             raise f.error(field.name, "is missing (made by another myogen version? run `myogen generate` again)")
-        values[field.name] = _convert(f.data[field.name], hints[field.name], field.name,
-                                      lambda m, n=field.name: f.error(n, m))
+        values[field.name] = _convert(f.data[field.name], hints[field.name], field.name, f)
     unknown = sorted(set(f.data) - {fl.name for fl in dataclasses.fields(cls)})
     if unknown:
         raise f.error(unknown[0], "is not a field of a fixed-point model (made by another myogen version?)")
@@ -85,22 +84,25 @@ def fixed_model_from_dict(cls, d, where: str):
     return model
 
 
-def _convert(value, tp, name: str, error, path: str = ""):
-    """``value`` as declared type ``tp``; ``path`` is the index inside a tuple field."""
+def _convert(value, tp, name: str, f: Fields, path: str = ""):
+    """``value`` as declared type ``tp``; ``path`` is the index inside tuple field ``name``."""
     origin = typing.get_origin(tp)
-    err = (lambda m: error(m)) if not path else (lambda m: error(f"{path}: {m}"))
+
+    def err(message):
+        return f.error(name + path, message)
+
     if origin in (typing.Union, types.UnionType):
         options = typing.get_args(tp)
         if value is None and type(None) in options:
             return None
         inner = [t for t in options if t is not type(None)]
-        return _convert(value, inner[0], name, error, path)
+        return _convert(value, inner[0], name, f, path)
     if origin is tuple:
         args = typing.get_args(tp)
         variadic = len(args) == 2 and args[1] is Ellipsis
         limit = MAX_PROTOTYPES if name == "prototypes" else (MAX_NOTES if name == "notes" else None)
         items = check_array(value, err, length=None if variadic else len(args), max_len=limit)
-        return tuple(_convert(v, args[0] if variadic else args[i], name, error, f"{path}[{i}]")
+        return tuple(_convert(v, args[0] if variadic else args[i], name, f, f"{path}[{i}]")
                      for i, v in enumerate(items))
     if tp is bool:
         if not isinstance(value, bool):
@@ -192,7 +194,7 @@ def check_fixed_model(m, f: Fields) -> None:
     # mult32x64(y, c) = (low(y) c >> 32) + high(y) c, with high(y) the (bounded) envelope
     worst_acc = (128 << m.input_shift) * sum(abs(c) for c in m.coefficients[:3]) + (c1 + c2) * (peak_env + 2)
     if worst_acc >= 1 << 63:
-        raise f.error("coefficients", "are so large that the filter's 64-bit accumulator could overflow")
+        raise f.error("coefficients", "holds values so large that the filter's 64-bit accumulator could overflow")
 
     # normalisation: f << norm_bits and the sums of f must fit int32 (uint32 for l2's squares)
     f_peak = max(abs(m.envelope_min >> m.feature_shift), abs(m.envelope_max >> m.feature_shift))
@@ -229,10 +231,10 @@ def _envelope_bounds_q31(coefficients, post_shift: int, f: Fields) -> tuple[int,
     b, a = BiquadQ31(*coefficients, post_shift=post_shift).as_float()
     radius = float(np.max(np.abs(np.roots(a)))) if np.any(a[1:]) else 0.0
     if not radius < 1.0:
-        raise f.error("coefficients", f"are not a stable filter (pole radius {radius:.6g})")
+        raise f.error("coefficients", f"is not a stable filter (pole radius {radius:.6g})")
     length = 3 if radius == 0.0 else int(math.log(_TAIL) / math.log(radius)) + 3
     if length > _MAX_RESPONSE:
-        raise f.error("coefficients", f"are a filter too slow to bound (pole radius {radius:.9g})")
+        raise f.error("coefficients", f"is a filter too slow to bound (pole radius {radius:.9g})")
     impulse = np.zeros(length)
     impulse[0] = 1.0
     h = signal.lfilter(b, a, impulse)
