@@ -96,6 +96,11 @@ MODEL_JSON_CASES = [
     ("model-gesture-name-with-newline", lambda d: d["gestures"].__setitem__(2, 'ext\n#include "/etc/passwd"'),
      ["model.json", "gestures[2]", "gesture name"]),
     ("model-parameters-not-object", _set("parameters", [1, 2]), ["model.json", "'parameters'", "object"]),
+    ("model-65535-prototypes", lambda d: d.update(prototypes=[[0.0] * 8] * 65535, prototype_labels=[0] * 65535),
+     ["model.json", "'prototypes'", "at most 65534"]),
+    ("model-sample-rate-zero", _set("filter", "sample_rate", 0), ["model.json", "filter.sample_rate", "greater than 0"]),
+    ("model-labels-boolean", lambda d: d["prototype_labels"].__setitem__(1, True),
+     ["model.json", "prototype_labels[1]", "boolean"]),
 ]
 
 
@@ -156,6 +161,20 @@ FIXED_JSON_CASES = [
     ("fixed-gate-boolean-as-int", _set("gate_enabled", 1), ["fixed_model.json", "gate_enabled", "true or false"]),
     ("fixed-shift-as-string", _set("feature_shift", "17"), ["fixed_model.json", "feature_shift", "string"]),
 ]
+
+
+FIXED_FILE_CASES = [
+    ("fixed-truncated-json", lambda p: p.write_text(p.read_text()[:300]), ["fixed_model.json", "cannot read"]),
+    ("fixed-top-level-string", lambda p: p.write_text('"fixed"'), ["fixed_model.json", "top level", "string"]),
+    ("fixed-one-gigabyte", _sparse_gigabyte, ["fixed_model.json", "too large"]),
+]
+
+
+@pytest.mark.parametrize("damage,words", [c[1:] for c in FIXED_FILE_CASES], ids=[c[0] for c in FIXED_FILE_CASES])
+def test_fixed_model_json_that_is_not_a_model_is_refused(model, tmp_path, damage, words):
+    damage(model / "generated" / "fixed_model.json")
+    before = snapshot(tmp_path)
+    assert_refused(_predict(model, tmp_path), *words, before=before, after=snapshot(tmp_path))
 
 
 @pytest.mark.parametrize("change,words", [c[1:] for c in FIXED_JSON_CASES], ids=[c[0] for c in FIXED_JSON_CASES])
@@ -228,3 +247,17 @@ def test_firmware_image_without_model_id_is_refused(model, tmp_path):
     before = snapshot(tmp_path)
     assert_refused(_predict(model, tmp_path), "myogen-mk22.elf", "no model id", before=before,
                    after=snapshot(tmp_path))
+
+
+@needs_toolchain
+def test_firmware_image_of_another_accumulator_is_refused(model, tmp_path):
+    """generated/ regenerated with a 64-bit accumulator, the image not rebuilt: same model, other integers."""
+    from myogen.codegen import write_generated
+    from myogen.model import load_model
+    from myogen.quantize import quantize
+
+    write_generated(quantize(load_model(model), 64), model / "generated")
+    before = snapshot(tmp_path)
+    result = run_cli("verify", model, demo_path(), "--quiet")
+    assert_refused(result, "myogen-qemu.elf", "another fixed-point model", "myogen build",
+                   before=before, after=snapshot(tmp_path))

@@ -14,7 +14,9 @@ from __future__ import annotations
 import copy
 import json
 import math
+import re
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -85,6 +87,40 @@ def test_filter_beyond_the_representable_ratio_is_refused():
     LowpassDesign(MAX_RATE_PER_CUTOFF)
     with pytest.raises(ParameterError, match="too low"):
         LowpassDesign(MAX_RATE_PER_CUTOFF * 1.5)
+
+
+def test_subnormal_and_zero_prototype_values_are_numbers_like_any_other(trained):
+    doc = json.loads(trained.to_json())
+    doc["prototypes"][0][:3] = [5e-324, -0.0, 2.2250738585072014e-308]
+    model = Model.from_dict(doc, where="model.json")
+    assert quantize(model).prototypes[0][:3] == (0, 0, 0)
+
+
+@dataclass(frozen=True)
+class _FixedModelWithNewFields(FixedModel):
+    """What another change may add to FixedModel: the reader checks new fields by their declared types."""
+
+    sample_rate_hz: int = 200
+    taps: tuple[int, ...] = ()
+    label: str = ""
+
+
+@pytest.mark.parametrize("field,value,words", [
+    ("sample_rate_hz", 2**40, "integer in -2147483648..2147483647"),
+    ("sample_rate_hz", True, "boolean"),
+    ("taps", [1, 2, "3"], "taps[2]"),
+    ("taps", 7, "array"),
+    ("label", 5, "string"),
+])
+def test_new_fields_are_checked_by_their_declared_types(trained, field, value, words):
+    doc = json.loads(quantize(trained).to_json())
+    accepted = _FixedModelWithNewFields.from_dict({**doc, "sample_rate_hz": 1000, "taps": [1, -2]})
+    assert (accepted.sample_rate_hz, accepted.taps) == (1000, (1, -2))
+    assert _FixedModelWithNewFields.from_dict(doc).sample_rate_hz == 200  # absent: its default
+    with pytest.raises(DataError, match=re.escape(words)):
+        _FixedModelWithNewFields.from_dict({**doc, field: value}, where="fixed_model.json")
+    with pytest.raises(DataError, match="not a field"):
+        FixedModel.from_dict({**doc, field: value})  # unknown to the real FixedModel
 
 
 # -- no absolute paths; the model id ignores where the data was ----------------------
