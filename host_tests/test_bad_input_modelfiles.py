@@ -229,6 +229,14 @@ def test_model_json_retrained_under_old_artefacts_is_refused(models, model, tmp_
                    after=snapshot(tmp_path))
 
 
+def test_model_json_edited_after_generation_is_refused(model, tmp_path):
+    """A valid edit of model.json (a prototype moved) leaves generated/ and firmware/ behind."""
+    _edit_json(model / "model.json", lambda d: d["prototypes"][0].__setitem__(0, d["prototypes"][0][0] + 0.5))
+    before = snapshot(tmp_path)
+    assert_refused(_predict(model, tmp_path), "fixed_model.json", "generated from another model",
+                   before=before, after=snapshot(tmp_path))
+
+
 @needs_toolchain
 def test_firmware_image_of_another_model_is_refused(models, model, tmp_path):
     shutil.copy(models[1] / "firmware" / "myogen-qemu.elf", model / "firmware" / "myogen-qemu.elf")

@@ -298,6 +298,12 @@ def test_damaged_model_json_is_a_data_error_or_a_valid_model(trained_doc, data):
     assert all(math.isfinite(v) for v in model.prototypes.ravel())
     gesture, scale = model.predict_envelope(np.full((3, model.channels), 20.0))
     assert np.all((0 <= gesture) & (gesture < len(model.gestures))) and np.all((0 <= scale) & (scale <= 1))
+    # and the quantiser either refuses it or makes a fixed model its own reader accepts
+    try:
+        fixed = quantize(model)
+    except MyogenError:
+        return
+    assert FixedModel.from_dict(json.loads(fixed.to_json()), where="quantised") == fixed
 
 
 @pytest.fixture(scope="module")

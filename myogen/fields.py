@@ -104,7 +104,7 @@ class Fields:
         return dict(value)
 
     # -- scalars -------------------------------------------------------------
-    def int(self, key: str, lo: int, hi: int, value=_MISSING, what: str = "") -> int:
+    def integer(self, key: str, lo: int, hi: int, value=_MISSING, what: str = "") -> int:
         """Field ``key`` (or ``value``, an element of it named ``key + what``) as an int in [lo, hi]."""
         value = self.get(key) if value is _MISSING else value
         return check_int(value, lo, hi, lambda m: self.error(key + what, m))
@@ -120,12 +120,6 @@ class Fields:
             raise self.error(key, f"must be a string, got {kind(value)}")
         if choices is not None and value not in choices:
             raise self.error(key, f"must be one of {', '.join(choices)}, got {shown(value)}")
-        return value
-
-    def boolean(self, key: str) -> bool:
-        value = self.get(key)
-        if not isinstance(value, bool):
-            raise self.error(key, f"must be true or false, got {kind(value)}")
         return value
 
     # -- arrays --------------------------------------------------------------

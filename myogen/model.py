@@ -118,19 +118,19 @@ class Model:
         if type(stored_version) is int and stored_version > FORMAT_VERSION:
             raise DataError(f"{where}: model format {stored_version} is newer than this myogen "
                             f"understands ({FORMAT_VERSION}); upgrade myogen")
-        f.int("format_version", 1, FORMAT_VERSION)
+        f.integer("format_version", 1, FORMAT_VERSION)
         names = f.array("gestures", min_len=1, max_len=MAX_GESTURES)
         gestures = tuple(check_name(g, lambda m, i=i: f.error(f"gestures[{i}]", m)) for i, g in enumerate(names))
         for i, g in enumerate(gestures):
             if g in gestures[:i]:
                 raise f.error(f"gestures[{i}]", f"names {g!r} a second time")
-        channels = f.int("channels", 1, MAX_CHANNELS)
+        channels = f.integer("channels", 1, MAX_CHANNELS)
         design = _design(f.obj("filter"))
         normalization = f.string("normalization", NORMALIZATIONS)
         metric = f.string("metric", METRICS)
         prototypes = _prototype_table(f, channels)
         label_list = f.array("prototype_labels", length=len(prototypes))
-        labels = np.array([f.int("prototype_labels", 0, len(gestures) - 1, value=v, what=f"[{i}]")
+        labels = np.array([f.integer("prototype_labels", 0, len(gestures) - 1, value=v, what=f"[{i}]")
                            for i, v in enumerate(label_list)], dtype=np.int64)
         gate = RestGate.from_dict(f.get("gate"), where, n_gestures=len(gestures))
         version = f.data.get("myogen_version", "")
@@ -156,7 +156,7 @@ def _design(f: Fields) -> LowpassDesign:
     """The filter from the stored design (its coefficients are recomputed, not read)."""
     sample_rate = f.number("sample_rate", above=0.0)
     cutoff = f.number("cutoff_hz", above=0.0)
-    order = f.int("order", 2, 2)
+    order = f.integer("order", 2, 2)
     try:
         return LowpassDesign(sample_rate=sample_rate, cutoff_hz=cutoff, order=order)
     except ParameterError as exc:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import DataError, ParameterError
+from .fields import Fields
 
 
 #: Bounds on a stored gate (raw envelope units; an int8 envelope is at most ~150).
@@ -112,22 +113,21 @@ class RestGate:
     def from_dict(cls, d: dict, where: str = "model", n_gestures: int | None = None,
                   prefix: str = "gate") -> "RestGate":
         """Read the gate written by :meth:`to_dict`, checking every field (DataError naming it)."""
-        from .fields import Fields, check_number
-
         f = Fields(d, where, prefix)
-        magnitudes = f.array("gesture_magnitude", min_len=1,
-                             length=n_gestures)
-        limit = MAGNITUDE_LIMIT
+        magnitudes = f.array("gesture_magnitude", min_len=1, length=n_gestures)
+        rest_index = f.get("rest_index")
         gate = cls(
             gain=f.number("gain", lo=0.0, hi=GAIN_LIMIT),
             offset_divisor=f.number("offset_divisor", above=0.0, hi=GAIN_LIMIT),
-            rest_index=None if f.get("rest_index") is None else f.int(
-                "rest_index", 0, len(magnitudes) - 1),
-            rest_magnitude=f.number("rest_magnitude", lo=0.0, hi=limit),
+            rest_index=None if rest_index is None else f.integer("rest_index", 0, len(magnitudes) - 1),
+            rest_magnitude=f.number("rest_magnitude", lo=0.0, hi=MAGNITUDE_LIMIT),
             gesture_magnitude=tuple(
-                check_number(v, lambda m, i=i: f.error(f"gesture_magnitude[{i}]", m), lo=-limit, hi=limit)
+                f.number("gesture_magnitude", lo=-MAGNITUDE_LIMIT, hi=MAGNITUDE_LIMIT, value=v, what=f"[{i}]")
                 for i, v in enumerate(magnitudes)),
         )
+        if not math.isfinite(gate.offset):
+            raise f.error("offset_divisor", f"{gate.offset_divisor:g} makes the scale offset "
+                                            "(threshold / offset_divisor) infinite")
         # threshold and offset are derived: an edited copy would be silently ignored, so refuse it
         for key, value in (("threshold", gate.threshold), ("offset", gate.offset)):
             if f.has(key):
