@@ -28,6 +28,7 @@ from badinput import run_cli
 from myogen.artefacts import read_fixed_model
 from myogen.codegen import render, write_generated
 from myogen.errors import DataError, MyogenError
+from myogen.firmware import BUILD_TOOLS, missing_tools
 from myogen.fixed_validation import INT_RANGES
 from myogen.importers import demo_path, load
 from myogen.model import Model, load_model
@@ -37,6 +38,7 @@ from myogen.reference import predict_stream
 from synthetic import make_model, make_stream
 
 FAST = ("--quiet", "--no-cv", "--no-firmware")
+_MISSING_BUILD = missing_tools(BUILD_TOOLS)
 
 
 @pytest.fixture(scope="module")
@@ -374,3 +376,17 @@ def test_accepted_fixed_model_compiles_and_is_bit_exact(fixed_doc, tmp_path_fact
         pytest.fail(f"accepted fixed model (edited {name}) does not compile: {exc}")
     reference = predict_stream(fixed, _STREAM)
     assert np.array_equal(native, reference), f"edited {name}: C and reference disagree"
+
+
+@pytest.mark.skipif(bool(_MISSING_BUILD), reason="missing on PATH: " + ", ".join(_MISSING_BUILD))
+def test_both_images_carry_the_model_ids_through_gc_sections(tmp_path):
+    out = tmp_path / "m"
+    result = run_cli("train", "--out", out, "--quiet", "--no-cv")
+    assert result.exit_code == 0, result.output
+    model_id = load_model(out).content_hash()
+    fingerprint = read_fixed_model(out / "generated" / "fixed_model.json").fingerprint()
+    marker = f"myogen-model-id:{model_id}:{fingerprint}\0".encode()
+    for board in ("mk22", "qemu"):
+        elf = out / "firmware" / f"myogen-{board}.elf"
+        assert elf.read_bytes().count(marker) == 1, board
+        assert marker in (out / "firmware" / f"myogen-{board}.bin").read_bytes(), f"{board}: not in flash"
