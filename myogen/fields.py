@@ -171,14 +171,3 @@ def check_array(value, error, min_len: int = 0, max_len: int | None = None, leng
         raise error(f"must have at most {max_len} entries, got {len(value)}")
     return value
 
-
-def check_name(value, error) -> str:
-    """A gesture name that is safe wherever myogen writes it (C comments and strings, CSV)."""
-    if not isinstance(value, str):
-        raise error(f"must be a string, got {kind(value)}")
-    if not value.strip():
-        raise error("must not be empty")
-    if len(value) > 64 or not value.isprintable() or any(s in value for s in ('"', "\\", "/*", "*/", "??", ",")):
-        raise error(f"{shown(value)} is not a usable gesture name (at most 64 printable characters, "
-                    "no quote, backslash, comma, '/*', '*/' or '??')")
-    return value

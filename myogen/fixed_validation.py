@@ -28,7 +28,8 @@ from scipy import signal
 from .biquad_q31 import POST_SHIFT, BiquadQ31
 from .envelope import INPUT_SHIFT
 from .errors import DataError
-from .fields import Fields, check_array, check_int, check_name, check_number, kind, shown
+from .fields import Fields, check_array, check_int, check_number, kind, shown
+from .gestures import check_names
 
 INT16 = (-(1 << 15), (1 << 15) - 1)
 INT32 = (-(1 << 31), (1 << 31) - 1)
@@ -123,12 +124,9 @@ def _convert(value, tp, name: str, f: Fields, path: str = ""):
 def check_fixed_model(m, f: Fields) -> None:
     """The quantiser's invariants, recomputed from the values of ``m``."""
     n_gestures = len(m.gestures)
+    check_names(m.gestures, f.where)
     if not 1 <= n_gestures <= 255:
         raise f.error("gestures", f"must name 1..255 gestures, got {n_gestures}")
-    for i, g in enumerate(m.gestures):
-        check_name(g, lambda msg, i=i: f.error(f"gestures[{i}]", msg))
-        if g in m.gestures[:i]:
-            raise f.error(f"gestures[{i}]", f"names {g!r} a second time")
     for key in ("metric", "normalization"):
         choices = ("euclidean", "manhattan", "chebyshev") if key == "metric" else ("none", "l1", "l2", "max")
         if getattr(m, key) not in choices:

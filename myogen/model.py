@@ -19,7 +19,8 @@ import numpy as np
 from . import __version__
 from .envelope import LowpassDesign
 from .errors import DataError, ParameterError
-from .fields import Fields, check_array, check_name, check_number, kind, read_document
+from .fields import Fields, check_array, check_number, kind, read_document
+from .gestures import check_names
 from .normalization import CLAMP_RANGE, NORMALIZATIONS, normalize
 from .proportional import RestGate, magnitude
 
@@ -119,11 +120,7 @@ class Model:
             raise DataError(f"{where}: model format {stored_version} is newer than this myogen "
                             f"understands ({FORMAT_VERSION}); upgrade myogen")
         f.integer("format_version", 1, FORMAT_VERSION)
-        names = f.array("gestures", min_len=1, max_len=MAX_GESTURES)
-        gestures = tuple(check_name(g, lambda m, i=i: f.error(f"gestures[{i}]", m)) for i, g in enumerate(names))
-        for i, g in enumerate(gestures):
-            if g in gestures[:i]:
-                raise f.error(f"gestures[{i}]", f"names {g!r} a second time")
+        gestures = check_names(f.array("gestures", min_len=1, max_len=MAX_GESTURES), where)
         channels = f.integer("channels", 1, MAX_CHANNELS)
         design = _design(f.obj("filter"))
         normalization = f.string("normalization", NORMALIZATIONS)

@@ -133,7 +133,7 @@ class FixedModel:
         return json.dumps(self.to_dict(), indent=1, sort_keys=True) + "\n"
 
     @classmethod
-    def from_dict(cls, d: dict, where: str = "fixed model") -> "FixedModel":
+    def from_dict(cls, d: dict, where: str = "fixed_model.json") -> "FixedModel":
         """Read :meth:`to_dict`'s output back; DataError (naming ``where`` and the field) unless
         every field has its declared type, fits its C type and the quantiser's invariants hold."""
         from .fixed_validation import fixed_model_from_dict
