@@ -188,6 +188,20 @@ def test_demo_file_copied_to_two_folders_gives_identical_model(tmp_path):
     assert "patient-1" not in (a / "model.json").read_text()
 
 
+def test_provenance_names_are_relative_to_their_source(tmp_path):
+    from myogen.cli import _file_name, _source_name
+
+    session = tmp_path / "patient-anna" / "session"
+    (session / "sub").mkdir(parents=True)
+    (session / "sub" / "3.txt").write_text("")
+    assert _source_name(session) == "session"
+    assert _file_name(str(session / "sub" / "3.txt"), [session]) == "session/sub/3.txt"
+    assert _file_name(str(session), [session]) == "session"
+    assert _file_name("/home/someone/else.csv", [session]) == "else.csv"  # absolute, from elsewhere
+    note = "dataset@abc123 right hand, files 0,1 " + "x" * 300  # a recording's note, not a path
+    assert _file_name(note, [session]) == note
+
+
 def test_model_id_covers_what_the_firmware_is_made_of(trained):
     from dataclasses import replace
 

@@ -213,7 +213,11 @@ def _source_name(path) -> str:
 def _file_name(name: str, paths) -> str:
     """A file of a source, relative to the source (``session/3.txt``); importers' notes pass unchanged."""
     file = Path(name)
-    if not (file.is_absolute() or file.exists()):
+    try:
+        is_path = file.is_absolute() or file.exists()
+    except (OSError, ValueError):  # too long or a NUL: not a file name
+        is_path = False
+    if not is_path:
         return name  # a note, e.g. where a .npz recording was cut from
     resolved = file.resolve()
     for p in paths:
