@@ -82,6 +82,21 @@ def test_a_fixed_model_of_other_sample_rates_reads_back():
         assert FixedModel.from_dict(json.loads(fixed.to_json())) == fixed
 
 
+@pytest.mark.parametrize("kwargs,words", [
+    ({"sample_rate": float("nan")}, "finite"), ({"sample_rate": -200.0}, "positive"),
+    ({"sample_rate": 200.0, "cutoff_hz": 100.0}, "half the sample rate"),
+    ({"sample_rate": 200.0, "cutoff_hz": float("inf")}, "finite"),
+    ({"sample_rate": 200.0, "order": 4}, "order must be 2"), ({"sample_rate": 200.0, "order": True}, "order"),
+    ({"sample_rate": "200"}, "finite number"),
+])
+def test_impossible_filters_are_refused(kwargs, words):
+    from myogen.envelope import LowpassDesign
+    from myogen.errors import ParameterError
+
+    with pytest.raises(ParameterError, match=words):
+        LowpassDesign(**kwargs)
+
+
 def test_filter_beyond_the_representable_ratio_is_refused():
     from myogen.envelope import MAX_RATE_PER_CUTOFF, LowpassDesign
     from myogen.errors import ParameterError
