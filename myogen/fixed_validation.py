@@ -27,7 +27,6 @@ from scipy import signal
 
 from .biquad_q31 import POST_SHIFT, BiquadQ31
 from .envelope import INPUT_SHIFT
-from .errors import DataError
 from .fields import Fields, check_array, check_int, check_number, kind, shown
 from .gestures import check_names
 
@@ -45,7 +44,7 @@ INT_RANGES = {
     "input_shift": (INPUT_SHIFT, INPUT_SHIFT),
     "envelope_min": (INT32[0] + 1, INT32[1] - 1),  # the header asserts strict bounds
     "envelope_max": (INT32[0] + 1, INT32[1] - 1),
-    "gate_sum": (0, INT64[1]),  # INT64_C; the sum of envelopes it is compared with is >= ... any int64
+    "gate_sum": (0, INT64[1]),  # INT64_C, compared with the int64 sum of the envelopes
     "rest_index": (-1, 254),
     "feature_shift": (0, 31),  # a shift of an int32 envelope
     "norm_bits": (0, 30),
