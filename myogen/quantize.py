@@ -31,7 +31,6 @@ from . import __version__
 from .biquad_q31 import BiquadQ31
 from .envelope import INPUT_SHIFT, envelope_bounds
 from .errors import ParameterError
-from .gestures import check_names
 from .model import Model
 from .normalization import CLAMP_RANGE
 
@@ -135,12 +134,11 @@ class FixedModel:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "fixed_model.json") -> "FixedModel":
-        d = dict(d)
-        check_names(d["gestures"], where)
-        d["prototypes"] = tuple(tuple(int(v) for v in p) for p in d["prototypes"])
-        for key in ("gestures", "coefficients", "prototype_gesture", "mmax_q23", "scale_recip", "notes"):
-            d[key] = tuple(d[key])
-        return cls(**d)
+        """Read :meth:`to_dict`'s output back; DataError (naming ``where`` and the field) unless
+        every field has its declared type, fits its C type and the quantiser's invariants hold."""
+        from .fixed_validation import fixed_model_from_dict
+
+        return fixed_model_from_dict(cls, d, where)
 
     def fingerprint(self) -> str:
         """sha256 of the integer model (what the generated C is made from)."""
