@@ -21,17 +21,24 @@ def make_model(
     extremes: bool = False,
     ties: bool = False,
     gestures: tuple[str, ...] = GESTURES,
+    channels: int = 8,
+    extreme_value: float | None = None,
 ) -> Model:
-    """A model with random prototypes in the feature range of ``normalization``."""
+    """A model with random prototypes in the feature range of ``normalization``.
+
+    ``extremes`` puts prototypes far beyond every feature (``extreme_value``,
+    default 10x the feature range): the quantiser must widen [VMIN, VMAX] for
+    them, never clip.
+    """
     rng = np.random.default_rng(seed)
     g = len(gestures)
     hi = {"none": 60.0, "l1": 3.0, "l2": 1.0, "max": 1.0}[normalization]
-    protos = rng.uniform(0, hi, (n_prototypes, 8))
+    protos = rng.uniform(0, hi, (n_prototypes, channels))
     if extremes:
-        # beyond the range on purpose: the quantiser must clip into [VMIN, VMAX]
-        protos[0] = 1e6
-        protos[-1] = -1e6
-        protos[n_prototypes // 2, ::2] = -1e6
+        far = extreme_value if extreme_value is not None else {"none": 1500.0, "l1": 80.0}.get(normalization, 10.0)
+        protos[0] = far
+        protos[-1] = -far
+        protos[n_prototypes // 2, ::2] = -far
     labels = np.arange(n_prototypes) % g
     if ties and n_prototypes >= 2:
         protos[1] = protos[0]  # identical prototypes, different labels: index 0 must win
@@ -45,7 +52,7 @@ def make_model(
     )
     return Model(
         gestures=gestures,
-        channels=8,
+        channels=channels,
         design=LowpassDesign(200.0),
         normalization=normalization,
         metric=metric,
@@ -55,7 +62,7 @@ def make_model(
     )
 
 
-def make_stream(seed: int = 0, n: int = 5000) -> np.ndarray:
+def make_stream(seed: int = 0, n: int = 5000, channels: int = 8) -> np.ndarray:
     """int8 frames: random walks, silence, full-scale runs of -128 and 127."""
     rng = np.random.default_rng(seed)
     parts = []
@@ -63,14 +70,14 @@ def make_stream(seed: int = 0, n: int = 5000) -> np.ndarray:
         kind = rng.integers(0, 5)
         length = int(rng.integers(50, 600))
         if kind == 0:
-            parts.append(rng.integers(-128, 128, (length, 8)))
+            parts.append(rng.integers(-128, 128, (length, channels)))
         elif kind == 1:
-            parts.append(np.zeros((length, 8), dtype=np.int64))
+            parts.append(np.zeros((length, channels), dtype=np.int64))
         elif kind == 2:
-            parts.append(np.full((length, 8), -128))
+            parts.append(np.full((length, channels), -128))
         elif kind == 3:
-            parts.append(np.full((length, 8), 127))
+            parts.append(np.full((length, channels), 127))
         else:
-            amp = rng.uniform(0, 128, 8)
-            parts.append(np.clip(np.rint(rng.normal(0, 1, (length, 8)) * amp), -128, 127))
+            amp = rng.uniform(0, 128, channels)
+            parts.append(np.clip(np.rint(rng.normal(0, 1, (length, channels)) * amp), -128, 127))
     return np.concatenate(parts)[:n].astype(np.int8)

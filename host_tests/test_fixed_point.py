@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from myogen.codegen import render, write_generated
 from myogen.envelope import INPUT_SHIFT
-from myogen.errors import DataError
+from myogen.errors import DataError, ParameterError
 from myogen.native import build_host_runner, load_native, run_host_runner
 from myogen.quantize import FixedModel, quantize
 from myogen.reference import NO_PROTOTYPE, ReferencePredictor, c_div, isqrt_u32, predict_stream
@@ -78,11 +78,24 @@ def test_ties_go_to_the_lowest_prototype_index(tmp_path):
     assert fixed.prototypes[0] == fixed.prototypes[1]
 
 
-def test_prototypes_beyond_the_range_are_clipped_and_noted():
-    fixed = quantize(make_model(seed=1, extremes=True))
+@pytest.mark.parametrize("normalization", NORMALIZATIONS)
+def test_prototypes_beyond_the_features_are_kept_not_clipped(normalization):
+    """[VMIN, VMAX] grows to hold every prototype; each is its float value, rounded."""
+    model = make_model(seed=1, extremes=True, normalization=normalization)
+    fixed = quantize(model)
     p = fixed.prototype_array()
-    assert p.max() == fixed.vmax and p.min() == fixed.vmin
-    assert any("clipped" in note for note in fixed.notes)
+    assert np.array_equal(p, np.rint(model.prototypes * fixed.value_scale))
+    assert p.max() == fixed.vmax and p.min() == fixed.vmin  # the extremes set the range
+    assert fixed.vmin < fixed.feature_min and fixed.feature_max < fixed.vmax
+    assert not any("clipped" in note for note in fixed.notes)
+    assert fixed.distance_bound == {"euclidean": 8 * (fixed.vmax - fixed.vmin) ** 2}[fixed.metric]
+
+
+@pytest.mark.parametrize("normalization, value", [("none", 1e9), ("none", -1e7), ("l2", 1e5), ("l1", 3e5)])
+def test_a_prototype_no_scale_can_hold_is_refused(normalization, value):
+    model = make_model(seed=1, extremes=True, normalization=normalization, extreme_value=value)
+    with pytest.raises(ParameterError, match="cannot be represented"):
+        quantize(model)
 
 
 @pytest.mark.parametrize("normalization", NORMALIZATIONS)
@@ -98,9 +111,11 @@ def test_distance_bound_is_the_true_worst_case(normalization, metric):
         assert fixed.distance_bound <= 2**31 - 1
     # the feature range really contains every envelope the filter can produce
     assert fixed.envelope_max < 2**31 and fixed.envelope_min > -(2**31)
+    assert fixed.vmin <= fixed.feature_min and fixed.feature_max <= fixed.vmax
+    assert fixed.vmin <= fixed.prototype_array().min() and fixed.prototype_array().max() <= fixed.vmax
     if normalization == "none":
-        assert fixed.vmin <= fixed.envelope_min >> fixed.feature_shift
-        assert fixed.vmax >= fixed.envelope_max >> fixed.feature_shift
+        assert fixed.feature_min == fixed.envelope_min >> fixed.feature_shift
+        assert fixed.feature_max == fixed.envelope_max >> fixed.feature_shift
 
 
 def test_gate_threshold_has_no_off_by_one():

@@ -113,8 +113,18 @@ class RestGate:
         )
 
 
+#: Sane ranges of the gate's options (the quantiser proves the constants fit
+#: for any value in them). A threshold of 1000 x the rest magnitude is already
+#: beyond any contraction; an offset divisor below 0.01 puts the start of the
+#: scale a hundred thresholds up, above 1e6 it is 0 to a millionth.
+GAIN_RANGE = (0.0, 1000.0)
+OFFSET_DIVISOR_RANGE = (0.01, 1e6)
+
+
 def check_gate_parameters(gain: float, offset_divisor: float) -> None:
-    if not (np.isfinite(gain) and gain >= 0):
-        raise ParameterError(f"--gain must be a non-negative number, got {gain}")
-    if not (np.isfinite(offset_divisor) and offset_divisor > 0):
-        raise ParameterError(f"--offset-divisor must be a positive number, got {offset_divisor}")
+    lo, hi = GAIN_RANGE
+    if not (np.isfinite(gain) and lo <= gain <= hi):
+        raise ParameterError(f"--gain must be a number from {lo:g} to {hi:g} (0 disables the rest gate), got {gain!r}")
+    lo, hi = OFFSET_DIVISOR_RANGE
+    if not (np.isfinite(offset_divisor) and lo <= offset_divisor <= hi):
+        raise ParameterError(f"--offset-divisor must be a number from {lo:g} to {hi:g}, got {offset_divisor!r}")

@@ -10,12 +10,29 @@ Bounds are proved, not hoped for:
 * the envelope of any int8 input lies in ``[E_MIN, E_MAX]`` (the filter's
   impulse response, positive and negative parts, times 128, plus a margin
   for the fixed-point rounding), well inside int32;
-* features are saturated into ``[VMIN, VMAX]`` and prototypes are clipped
-  into the same range, so every per-channel difference is at most
-  ``VMAX - VMIN`` (at most 32767, so the Cortex-M4's 16-bit SIMD lanes never
-  wrap) and the worst-case distance sum is ``D * (VMAX - VMIN)**2``;
+* features are saturated into ``[FEATURE_MIN, FEATURE_MAX]`` (the float
+  model's clamp range, or the envelope's range without normalisation);
+  ``[VMIN, VMAX]`` holds that range *and* every prototype, which is never
+  clipped (a prototype DSM pushed beyond the features keeps its place, so
+  quantising does not change which prototype is nearest beyond rounding).
+  Every per-channel difference is at most ``VMAX - VMIN`` (at most 32767, so
+  the Cortex-M4's 16-bit SIMD lanes never wrap) and the worst-case distance
+  sum is ``D * (VMAX - VMIN)**2``; a model no feature scale can hold is
+  refused;
 * the accumulator is 32-bit when that sum fits int32 (``__smlad``), else
-  64-bit (``__smlald``).
+  64-bit (``__smlald``);
+* the envelope sum ``S`` of D channels lies in ``[D E_MIN, D E_MAX]``; the
+  magnitude is ``S >> log2(D)`` for a power of two, else ``S / D`` (C
+  division), the mean, so it fits int32; the gate compares ``S`` itself
+  with ``GATE_SUM``, chosen so that ``S < GATE_SUM`` is exactly the float
+  pipeline's ``mean < t`` for every S; a threshold outside every possible
+  sum saturates (always or never rest, noted and warned);
+* the scale offset is proved to keep ``magnitude - OFFSET_Q23`` inside
+  int32 (saturated when it lies above every magnitude: the scale is then
+  always 0), every reciprocal fits uint32;
+* the header's limits (1..16 channels, 1..255 gestures, 1..65534
+  prototypes) and the sample rate (a whole number of Hz, 1..10000) are
+  checked here, so the generated C never fails its own ``_Static_assert``.
 """
 
 from __future__ import annotations
@@ -23,7 +40,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import warnings
 from dataclasses import asdict, dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -33,9 +52,17 @@ from .envelope import INPUT_SHIFT, envelope_bounds
 from .errors import ParameterError
 from .model import Model
 from .normalization import CLAMP_RANGE
+from .proportional import check_gate_parameters
 
 INT16_MIN, INT16_MAX = -32768, 32767
-INT32_MAX = (1 << 31) - 1
+INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+INT64_MAX = (1 << 63) - 1
+UINT32_LIMIT = 1 << 32
+#: The generated header's limits (its _Static_asserts say the same).
+MAX_CHANNELS = 16
+MAX_GESTURES = 255  # a gesture index is a uint8_t
+MAX_PROTOTYPES = 0xFFFE  # a prototype index is a uint16_t; 0xFFFF means "rest, none searched"
+SAMPLE_RATE_RANGE_HZ = (1, 10000)
 SCALE_ONE_Q15 = 32767
 #: Smallest (m_max - m0) the scale reciprocal can represent: 32767 * 2**32 / span < 2**32.
 MIN_SPAN_Q23 = 32768
@@ -43,7 +70,6 @@ MIN_SPAN_Q23 = 32768
 ENVELOPE_MARGIN_Q31 = 1 << 16
 #: Feature shift used before normalisation (features < 2**14, sums of squares fit uint32).
 NORMALIZED_FEATURE_SHIFT = 17
-GATE_SUM_SHIFT = INPUT_SHIFT + 3  # S = sum of 8 Q23 envelopes = 8 * 2**23 * m
 
 
 @dataclass(frozen=True)
@@ -52,19 +78,23 @@ class FixedModel:
 
     gestures: tuple[str, ...]
     channels: int
+    sample_rate_hz: int  # the rate the filter was designed for (MYOGEN_SAMPLE_RATE_HZ)
     coefficients: tuple[int, int, int, int, int]  # CMSIS order b0, b1, b2, -a1, -a2 (Q31 / 2)
     post_shift: int
     input_shift: int
     envelope_min: int  # E bounds (Q31)
     envelope_max: int
+    magnitude_shift: int | None  # magnitude = S >> shift (D a power of two), None: S / D (C division)
     gate_enabled: bool
-    gate_sum: int  # rest iff sum of envelopes < gate_sum
+    gate_sum: int  # rest iff sum of envelopes < gate_sum (saturated into [D E_MIN, D E_MAX + 1])
     rest_index: int  # -1 if no rest gesture
     feature_shift: int
     normalization: str
     norm_bits: int  # NUM = 2**norm_bits (unused for "none")
     value_scale: float  # float feature = integer feature / value_scale
-    vmin: int
+    feature_min: int  # features are saturated into [feature_min, feature_max]
+    feature_max: int
+    vmin: int  # every feature and every prototype value lies in [vmin, vmax]
     vmax: int
     metric: str
     prototypes: tuple[tuple[int, ...], ...]  # (M, D) int16
@@ -97,11 +127,32 @@ class FixedModel:
 
     @property
     def features_need_saturation(self) -> bool:
-        """False when every envelope the filter can produce already maps inside [vmin, vmax]."""
+        """False when every envelope the filter can produce already maps inside the feature range."""
         if self.normalization != "none":
             return True
-        return not (self.envelope_min >> self.feature_shift >= self.vmin
-                    and self.envelope_max >> self.feature_shift <= self.vmax)
+        return not (self.envelope_min >> self.feature_shift >= self.feature_min
+                    and self.envelope_max >> self.feature_shift <= self.feature_max)
+
+    @property
+    def sum_range(self) -> tuple[int, int]:
+        """Lowest and highest envelope sum S over the channels."""
+        return self.channels * self.envelope_min, self.channels * self.envelope_max
+
+    @property
+    def scaled_sum_gate(self) -> bool:
+        """Whether the DSP path may form ``S * 2**(32 - k)`` (one SMLAL per channel).
+
+        Its high word is then the magnitude ``S >> k``, and the gate compares
+        it with ``GATE_SUM * 2**(32 - k)``. Needs a power-of-two channel count
+        with ``2**(32 - k)`` an int32 multiplier (k >= 2: 4, 8 or 16 channels)
+        and both products inside int64.
+        """
+        k = self.magnitude_shift
+        if k is None or k < 2:
+            return False
+        lo, hi = self.sum_range
+        peak = max(abs(lo), abs(hi), abs(self.gate_sum))
+        return peak << (32 - k) <= INT64_MAX
 
     @property
     def dot_product_search(self) -> bool:
@@ -160,66 +211,211 @@ def _fits(metric: str, channels: int, vmin: int, vmax: int, accumulator_bits: in
     if vmin < INT16_MIN or vmax > INT16_MAX or vmax - vmin > INT16_MAX:
         return False
     bound = _distance_bound(metric, channels, vmax - vmin)
-    return bound <= (INT32_MAX if accumulator_bits == 32 else (1 << 63) - 1)
+    return bound <= (INT32_MAX if accumulator_bits == 32 else INT64_MAX)
 
 
-def _feature_format(
-    model: Model, e_min: int, e_max: int, accumulator_bits: int
-) -> tuple[int, int, float, int, int]:
-    """(feature_shift, norm_bits, value_scale, vmin, vmax) with the most precision that fits."""
+@dataclass(frozen=True)
+class _Format:
+    """One candidate feature scaling: features and prototypes as integers."""
+
+    shift: int
+    norm_bits: int
+    scale: float  # integer feature = float feature * scale
+    feature_min: int
+    feature_max: int
+    prototypes: np.ndarray  # int64, rounded, never clipped
+
+    @property
+    def vmin(self) -> int:
+        return min(self.feature_min, int(self.prototypes.min()))
+
+    @property
+    def vmax(self) -> int:
+        return max(self.feature_max, int(self.prototypes.max()))
+
+
+def _rounded(prototypes: np.ndarray, scale: float) -> np.ndarray | None:
+    """The prototypes in integer feature units, or None when they leave int16."""
+    q = np.rint(prototypes * scale)
+    if q.size == 0 or q.min() < INT16_MIN or q.max() > INT16_MAX:
+        return None
+    return q.astype(np.int64)
+
+
+def _candidates(model: Model, e_min: int, e_max: int):
+    """Feature scalings, the most precise first (the first that fits is taken)."""
     d = model.channels
     if model.normalization == "none":
         for shift in range(0, 31):
-            vmin, vmax = e_min >> shift, e_max >> shift
-            if _fits(model.metric, d, vmin, vmax, accumulator_bits):
-                return shift, 0, 2.0 ** (INPUT_SHIFT - shift), vmin, vmax
-        raise ParameterError("no feature shift keeps the distance within the accumulator")
+            scale = 2.0 ** (INPUT_SHIFT - shift)
+            protos = _rounded(model.prototypes, scale)
+            if protos is not None:
+                yield _Format(shift, 0, scale, e_min >> shift, e_max >> shift, protos)
+        return
     lo, hi = CLAMP_RANGE[model.normalization]
-    per_unit = 8 if model.normalization == "l1" else 1  # l1: v = f*NUM/sum = (x/mean) * NUM/8
+    # l1: v = f * NUM / sum(f) = (x / mean) * NUM / D, so NUM / D integer units per float unit
+    per_unit = d if model.normalization == "l1" else 1
     f_max = max(abs(e_min), abs(e_max)) >> NORMALIZED_FEATURE_SHIFT
+    if model.normalization == "l2" and d * f_max * f_max >= UINT32_LIMIT:
+        raise ParameterError(f"l2 normalisation of {d} channels: the sum of squares would overflow uint32")
     for bits in range(16, 0, -1):
         num = 1 << bits
         if f_max * num > INT32_MAX:
             continue
         scale = num / per_unit
-        vmin, vmax = int(math.floor(lo * scale)), int(math.ceil(hi * scale))
-        if _fits(model.metric, d, vmin, vmax, accumulator_bits):
-            return NORMALIZED_FEATURE_SHIFT, bits, scale, vmin, vmax
-    raise ParameterError("no normalisation scale keeps the distance within the accumulator")
+        protos = _rounded(model.prototypes, scale)
+        if protos is not None:
+            yield _Format(NORMALIZED_FEATURE_SHIFT, bits, scale,
+                          int(math.floor(lo * scale)), int(math.ceil(hi * scale)), protos)
+
+
+def _feature_format(model: Model, e_min: int, e_max: int, accumulator_bits: int) -> _Format | None:
+    """The most precise scaling whose features and prototypes fit the accumulator, or None."""
+    for fmt in _candidates(model, e_min, e_max):
+        if _fits(model.metric, model.channels, fmt.vmin, fmt.vmax, accumulator_bits):
+            return fmt
+    return None
+
+
+def _check_firmware_limits(model: Model) -> None:
+    """What the header's _Static_asserts require, refused here with the reason."""
+    d, g, m = model.channels, len(model.gestures), len(model.prototypes)
+    if not 1 <= d <= MAX_CHANNELS:
+        raise ParameterError(f"the model has {d} channels; the firmware supports 1 to {MAX_CHANNELS}")
+    if not 1 <= g <= MAX_GESTURES:
+        raise ParameterError(
+            f"the model has {g} gestures; the firmware's gesture index (uint8_t) allows 1 to {MAX_GESTURES}"
+        )
+    if not 1 <= m <= MAX_PROTOTYPES:
+        raise ParameterError(
+            f"the model has {m} prototypes; the firmware's prototype index (uint16_t) allows 1 to "
+            f"{MAX_PROTOTYPES} (use --reduction dsm or lvq3, or fewer --prototypes)"
+        )
+    labels = np.asarray(model.prototype_labels)
+    if labels.shape != (m,) or labels.min() < 0 or labels.max() >= g:
+        raise ParameterError("the model's prototype labels do not index its gesture list")
+    if np.asarray(model.prototypes).shape != (m, d) or not np.all(np.isfinite(model.prototypes)):
+        raise ParameterError(f"the model's prototypes are not a finite table of {d} channels")
+    rest = model.gate.rest_index
+    if rest is not None and not 0 <= rest < g:
+        raise ParameterError(f"the model's rest gesture index {rest} does not index its {g} gestures")
+
+
+def _sample_rate_hz(rate: float) -> int:
+    """The recording's rate as the whole number of Hz the firmware is built for."""
+    lo, hi = SAMPLE_RATE_RANGE_HZ
+    if not (math.isfinite(rate) and rate == int(rate) and lo <= rate <= hi):
+        raise ParameterError(
+            f"sample rate {rate!r} Hz: the firmware runs at a whole number of Hz from {lo} to {hi}"
+        )
+    return int(rate)
+
+
+def _float_rest(total: int, channels: int, threshold: float) -> bool:
+    """The float pipeline's gate for envelope sum ``total`` (Q31): mean(E / 2**23) < t.
+
+    The float envelopes are the Q31 ones over 2**23, so their sum is exact
+    and numpy's mean is that sum divided by D, rounded once: this is it.
+    """
+    return (total / (1 << INPUT_SHIFT)) / channels < threshold
+
+
+def _gate_sum(threshold: float, channels: int, s_min: int, s_max: int) -> int:
+    """The smallest S in [s_min, s_max + 1] the float gate does not send to rest.
+
+    ``ceil(t D 2**23)`` is exact for ``mean < t`` in real numbers; the float
+    mean rounds (D not a power of two), so the edge is moved to the float
+    decision, which is monotone in S. Outside every possible sum it saturates.
+    """
+    exact = math.ceil(Fraction(threshold) * channels * (1 << INPUT_SHIFT))
+    g = min(max(exact, s_min), s_max + 1)
+    while g > s_min and not _float_rest(g - 1, channels, threshold):
+        g -= 1
+    while g <= s_max and _float_rest(g, channels, threshold):
+        g += 1
+    return g
+
+
+def _q23(value: float, what: str) -> int:
+    if not math.isfinite(value):
+        raise ParameterError(f"{what} is {value!r}, not a finite number")
+    return int(round(value * (1 << INPUT_SHIFT)))
 
 
 def quantize(model: Model, accumulator_bits: int | None = None) -> FixedModel:
     """Quantise ``model``. ``accumulator_bits``: None (32 if possible), 32 or 64."""
     if accumulator_bits not in (None, 32, 64):
         raise ParameterError(f"accumulator must be 32 or 64 bits, got {accumulator_bits}")
+    _check_firmware_limits(model)
+    sample_rate_hz = _sample_rate_hz(model.design.sample_rate)
+    gate = model.gate
+    check_gate_parameters(gate.gain, gate.offset_divisor)
     notes: list[str] = []
+    saturated: list[str] = []  # a constant saturated to what the model then always does: also warned
+    d = model.channels
     section: BiquadQ31 = model.design.q31()
     lo, hi = envelope_bounds(model.design)
     e_min = int(math.floor(lo * (1 << INPUT_SHIFT))) - ENVELOPE_MARGIN_Q31
     e_max = int(math.ceil(hi * (1 << INPUT_SHIFT))) + ENVELOPE_MARGIN_Q31
-    if e_max > INT32_MAX or e_min < -(1 << 31):
+    if e_max > INT32_MAX or e_min < INT32_MIN:
         raise ParameterError("the envelope filter's gain would overflow Q31")
 
     bits = accumulator_bits or 32
-    try:
-        shift, norm_bits, scale, vmin, vmax = _feature_format(model, e_min, e_max, bits)
-    except ParameterError:
-        if accumulator_bits is not None:
-            raise
+    fmt = _feature_format(model, e_min, e_max, bits)
+    if fmt is None and accumulator_bits is None:
         bits = 64
-        shift, norm_bits, scale, vmin, vmax = _feature_format(model, e_min, e_max, bits)
+        fmt = _feature_format(model, e_min, e_max, bits)
+    if fmt is None:
+        p = np.asarray(model.prototypes)
+        raise ParameterError(
+            f"the model cannot be represented in {bits}-bit fixed point: its prototype values span "
+            f"[{p.min():.6g}, {p.max():.6g}] (features reach [{lo:.6g}, {hi:.6g}] without normalisation) "
+            "and no feature scale holds them in int16 with the distance inside the accumulator"
+        )
 
-    protos = np.rint(model.prototypes * scale)
-    clipped = int(np.count_nonzero((protos < vmin) | (protos > vmax)))
-    if clipped:
-        notes.append(f"{clipped} prototype value(s) clipped into the feature range [{vmin}, {vmax}]")
-    protos = np.clip(protos, vmin, vmax).astype(np.int64)
-
-    gate = model.gate
+    # the envelope sum and the magnitude (the mean over the channels)
+    k = d.bit_length() - 1
+    magnitude_shift = k if d == 1 << k else None
+    s_min, s_max = d * e_min, d * e_max
     rest_index = gate.rest_index if gate.rest_index is not None else -1
-    gate_sum = int(math.ceil(gate.threshold * (1 << GATE_SUM_SHIFT))) if gate.enabled else 0
-    offset_q23 = int(round(gate.offset * (1 << INPUT_SHIFT)))
-    mmax = [int(round(m * (1 << INPUT_SHIFT))) for m in gate.gesture_magnitude]
+    gate_sum = 0
+    if gate.enabled:
+        t = gate.threshold
+        if not math.isfinite(t):
+            raise ParameterError(
+                f"--gain {gate.gain!r}: the rest threshold (gain x rest magnitude {gate.rest_magnitude!r}) "
+                f"is {t!r}, not a finite number"
+            )
+        gate_sum = _gate_sum(t, d, s_min, s_max)
+        if gate_sum > s_max:
+            saturated.append(f"--gain {gate.gain:g}: the rest threshold {t:.6g} lies above every magnitude the "
+                         "filter can produce: the model always outputs rest")
+        elif gate_sum <= s_min:
+            saturated.append(f"--gain {gate.gain:g}: the rest threshold {t:.6g} lies below every magnitude the "
+                         "filter can produce: the rest gate never fires")
+
+    # proportional scale: num = magnitude - offset must fit int32 for every magnitude in [e_min, e_max]
+    offset_q23 = _q23(gate.offset, f"--offset-divisor {gate.offset_divisor!r}: the scale offset t / v")
+    if offset_q23 > e_max:
+        saturated.append(f"--offset-divisor {gate.offset_divisor:g}: the scale offset {gate.offset:.6g} lies above "
+                     "every magnitude the filter can produce: the proportional scale is always 0")
+        offset_q23 = e_max + 1
+    if e_max - offset_q23 > INT32_MAX or e_min - offset_q23 < INT32_MIN:
+        raise ParameterError(
+            f"--gain {gate.gain!r} / --offset-divisor {gate.offset_divisor!r}: the scale offset "
+            f"{gate.offset!r} cannot be represented (magnitude - offset would overflow int32)"
+        )
+    mmax = []
+    for name, m in zip(model.gestures, gate.gesture_magnitude):
+        q = _q23(m, f"gesture {name!r}: the mean magnitude")
+        if not e_min <= q <= e_max:
+            raise ParameterError(
+                f"gesture {name!r}: the mean magnitude {m!r} lies outside every magnitude the filter "
+                f"can produce [{lo:.6g}, {hi:.6g}]"
+            )
+        mmax.append(q)
+    if len(mmax) != len(model.gestures):
+        raise ParameterError("the model's rest gate has no magnitude for every gesture")
     recips = []
     for g, top in enumerate(mmax):
         if g == rest_index:
@@ -232,33 +428,41 @@ def quantize(model: Model, accumulator_bits: int | None = None) -> FixedModel:
                 "its scale saturates early"
             )
             span = MIN_SPAN_Q23
-        recips.append((SCALE_ONE_Q15 << 32) // span)
+        recips.append((SCALE_ONE_Q15 << 32) // span)  # < 2**32 as span > 32767
+
+    for note in saturated:
+        warnings.warn(note, stacklevel=2)
+    notes = saturated + notes
 
     return FixedModel(
         gestures=model.gestures,
-        channels=model.channels,
+        channels=d,
+        sample_rate_hz=sample_rate_hz,
         coefficients=section.coefficients,
         post_shift=section.post_shift,
         input_shift=INPUT_SHIFT,
         envelope_min=e_min,
         envelope_max=e_max,
+        magnitude_shift=magnitude_shift,
         gate_enabled=gate.enabled,
         gate_sum=gate_sum,
         rest_index=rest_index,
-        feature_shift=shift,
+        feature_shift=fmt.shift,
         normalization=model.normalization,
-        norm_bits=norm_bits,
-        value_scale=float(scale),
-        vmin=vmin,
-        vmax=vmax,
+        norm_bits=fmt.norm_bits,
+        value_scale=float(fmt.scale),
+        feature_min=fmt.feature_min,
+        feature_max=fmt.feature_max,
+        vmin=fmt.vmin,
+        vmax=fmt.vmax,
         metric=model.metric,
-        prototypes=tuple(tuple(int(v) for v in row) for row in protos),
+        prototypes=tuple(tuple(int(v) for v in row) for row in fmt.prototypes),
         prototype_gesture=tuple(int(v) for v in model.prototype_labels),
         offset_q23=offset_q23,
         mmax_q23=tuple(mmax),
         scale_recip=tuple(recips),
         accumulator_bits=bits,
-        distance_bound=_distance_bound(model.metric, model.channels, vmax - vmin),
+        distance_bound=_distance_bound(model.metric, d, fmt.vmax - fmt.vmin),
         model_hash=model.content_hash(),
         notes=tuple(notes),
     )

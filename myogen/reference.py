@@ -82,7 +82,7 @@ class ReferencePredictor:
             num = f * (1 << m.norm_bits)
             safe = np.where(den > 0, den, 1)
             v = np.where(den[:, None] > 0, c_div(num, safe[:, None]), 0)
-        return np.clip(v, m.vmin, m.vmax)
+        return np.clip(v, m.feature_min, m.feature_max)
 
     def nearest(self, v: np.ndarray) -> np.ndarray:
         """Index of the nearest prototype (first minimum = lowest index)."""
@@ -99,6 +99,13 @@ class ReferencePredictor:
             out[start : start + chunk] = d.argmin(axis=1)
         return out
 
+    def magnitude(self, total: np.ndarray) -> np.ndarray:
+        """The mean envelope from the sum S: S >> log2(D), or C's S / D."""
+        k = self.model.magnitude_shift
+        if k is not None:
+            return total >> k
+        return c_div(total, np.int64(self.model.channels))
+
     def step_many(self, frames: np.ndarray) -> np.ndarray:
         """Run frames (n, channels) int8 through the predictor; RESULT_DTYPE array."""
         return self.decide(self.envelope(frames))
@@ -108,7 +115,7 @@ class ReferencePredictor:
         m = self.model
         env = np.asarray(env, dtype=np.int64)
         total = env.sum(axis=1)
-        mag = total >> 3
+        mag = self.magnitude(total)
         v = self.features(env)
         best = self.nearest(v)
         gesture = self.prototype_gesture[best]
