@@ -351,7 +351,8 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
                    f"(no rest gate: {_pct(r['accuracy_no_gate'])})")
         if "accuracy_fixed" in r:
             delta = 100 * (r["accuracy_fixed"] - r["accuracy"])
-            click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation)")
+            click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation; "
+                       f"differs from the float model on at most {100 * r['max_fixed_disagreement']:.2f} % of a fold's frames)")
     click.echo(f"generated C: {out_dir / 'generated'} (feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance, bound {fixed.distance_bound})")
     if "skipped" in firmware:

@@ -236,7 +236,9 @@ def evaluate(
     same without the gate, per-fold figures, confusion matrix (summed over
     folds), active error and instability. For the 1-NN methods also the
     accuracy of the quantised model on the same folds (``accuracy_fixed``):
-    what the firmware would score, to state what quantisation costs.
+    what the firmware would score, to state what quantisation costs; and
+    the share of test frames where it decides differently from the float
+    model (``fixed_disagreement`` per fold, ``max_fixed_disagreement``).
     """
     config.check()
     for m in methods:
@@ -286,6 +288,8 @@ def evaluate(
                 fixed_scores = _scores(y, fixed)
                 fold["accuracy_fixed"] = fixed_scores["accuracy"]
                 fold["balanced_accuracy_fixed"] = fixed_scores["balanced_accuracy"]
+                # what quantising changed: test frames where firmware and float model decide differently
+                fold["fixed_disagreement"] = float(np.mean(fixed != gated))
             if rest is not None:
                 fold["active_error"] = float(active_error(y, gated, rest))
             fold["instability"] = float(instability(y, gated))
@@ -295,6 +299,8 @@ def evaluate(
             for key in per_fold[0]
             if key not in ("repetition", "test_frames")
         }
+        if "fixed_disagreement" in summary:
+            summary["max_fixed_disagreement"] = max(f["fixed_disagreement"] for f in per_fold)
         summary["folds"] = per_fold
         summary["confusion"] = confusion.tolist()
         results[method] = summary
