@@ -510,7 +510,7 @@ def generate(model_dir, out_dir, force, accumulator):
 
     if out_dir.exists() and not force:
         raise ParameterError(f"--out {out_dir} already exists (use --force to replace it)")
-    fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator))
+    fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator), where=str(model_dir))
     write_generated(fixed, out_dir)
     click.echo(f"generated {out_dir}: {fixed.n_prototypes} prototypes, feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance (bound {fixed.distance_bound})")

@@ -342,8 +342,20 @@ def _q23(value: float, what: str) -> int:
     return int(round(value * (1 << INPUT_SHIFT)))
 
 
-def quantize(model: Model, accumulator_bits: int | None = None) -> FixedModel:
-    """Quantise ``model``. ``accumulator_bits``: None (32 if possible), 32 or 64."""
+def quantize(model: Model, accumulator_bits: int | None = None, where: str | None = None) -> FixedModel:
+    """Quantise ``model``. ``accumulator_bits``: None (32 if possible), 32 or 64.
+
+    ``where`` (the model file) prefixes every refusal.
+    """
+    try:
+        return _quantize(model, accumulator_bits)
+    except ParameterError as exc:
+        if where is None:
+            raise
+        raise ParameterError(f"{where}: {exc}") from None
+
+
+def _quantize(model: Model, accumulator_bits: int | None) -> FixedModel:
     if accumulator_bits not in (None, 32, 64):
         raise ParameterError(f"accumulator must be 32 or 64 bits, got {accumulator_bits}")
     _check_firmware_limits(model)
@@ -371,6 +383,7 @@ def quantize(model: Model, accumulator_bits: int | None = None) -> FixedModel:
             f"the model cannot be represented in {bits}-bit fixed point: its prototype values span "
             f"[{p.min():.6g}, {p.max():.6g}] (features reach [{lo:.6g}, {hi:.6g}] without normalisation) "
             "and no feature scale holds them in int16 with the distance inside the accumulator"
+            + (" (--accumulator 64 allows a wider span)" if bits == 32 else "")
         )
 
     # the envelope sum and the magnitude (the mean over the channels)
@@ -431,7 +444,7 @@ def quantize(model: Model, accumulator_bits: int | None = None) -> FixedModel:
         recips.append((SCALE_ONE_Q15 << 32) // span)  # < 2**32 as span > 32767
 
     for note in saturated:
-        warnings.warn(note, stacklevel=2)
+        warnings.warn(note, stacklevel=3)
     notes = saturated + notes
 
     return FixedModel(
