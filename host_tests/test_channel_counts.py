@@ -4,7 +4,7 @@ For every channel count the quantiser derives the magnitude (``S >> log2 D``
 or C's ``S / D``) and the gate threshold on the envelope sum S; here the
 fixed-point rest decision is compared with the float pipeline's (on float
 envelopes that are exactly the Q31 ones) and the generated C with the
-reference on the host.
+reference on the host and, for a few counts, on QEMU.
 """
 
 from __future__ import annotations
@@ -16,8 +16,10 @@ import pytest
 
 from myogen.codegen import render, write_generated
 from myogen.envelope import INPUT_SHIFT
+from myogen.firmware import BUILD_TOOLS, QEMU_TOOLS, build_firmware, missing_tools
 from myogen.native import load_native
 from myogen.proportional import RestGate, magnitude
+from myogen.qemu import run_qemu
 from myogen.quantize import quantize
 from myogen.reference import NO_PROTOTYPE, ReferencePredictor, predict_stream
 
@@ -92,3 +94,17 @@ def test_header_states_how_the_magnitude_is_formed():
     assert "(int32_t)(sum / 3)" in c and "sum >> 3" not in c
     # the scaled-sum DSP path exists only where 2^(32-k) is an int32 multiplier
     assert [quantize(_model(d)).scaled_sum_gate for d in CHANNELS] == [False, False, False, True, False, True, True]
+
+
+_missing = missing_tools(BUILD_TOOLS + QEMU_TOOLS)
+
+
+@pytest.mark.skipif(bool(_missing), reason="missing on PATH: " + ", ".join(_missing))
+@pytest.mark.parametrize("channels", (1, 3, 4, 16))
+def test_qemu_image_is_bit_exact_for_other_channel_counts(tmp_path, channels):
+    """The Cortex-M4 paths: the scaled-sum gate (4, 16 channels), C division (3), the asm filter (<= 8)."""
+    fixed = quantize(_model(channels, n_prototypes=9))
+    gen = write_generated(fixed, tmp_path / "gen")
+    elf = build_firmware(gen, tmp_path / "fw", "qemu", build_dir=tmp_path / "build", generated_werror=True)["elf"]
+    frames = make_stream(seed=channels, n=20000, channels=channels)
+    assert run_qemu(elf, frames).tobytes() == predict_stream(fixed, frames).tobytes()

@@ -213,3 +213,48 @@ def test_sanitized_host_build_runs_clean_and_agrees(tmp_path, normalization):
         frames = make_stream(seed=21, n=20000)
         out = run_host_runner(runner, frames)  # a sanitizer report exits non-zero and raises
         assert np.array_equal(out, predict_stream(fixed, frames))
+
+
+GATE_EXTREMES = {
+    "gain-subnormal": dict(gain=5e-324),
+    "gain-1e-300": dict(gain=1e-300),
+    "gain-max-always-rest": dict(gain=1000.0, rest_magnitude=5.0),
+    "rest-magnitude-huge": dict(rest_magnitude=1e300),
+    "rest-magnitude-negative-never-rest": dict(rest_magnitude=-50.0),
+    "offset-divisor-min": dict(offset_divisor=0.01),
+    "offset-divisor-max": dict(offset_divisor=1e6),
+}
+
+
+@pytest.mark.parametrize("case", GATE_EXTREMES, ids=list(GATE_EXTREMES))
+def test_extreme_gate_values_give_constants_that_fit_and_agree(tmp_path, case):
+    """Each constant fits its C type; saturated ones keep reference, C and the float gate equal."""
+    import dataclasses
+    import warnings
+
+    from myogen.proportional import magnitude
+
+    kw = GATE_EXTREMES[case]
+    model = make_model(seed=7)
+    gate = dataclasses.replace(model.gate, **kw)
+    model = dataclasses.replace(model, gate=gate)
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        fixed = quantize(model)
+    lo, hi = fixed.sum_range
+    assert lo <= fixed.gate_sum <= hi + 1 and abs(fixed.gate_sum) < 2**63
+    assert -(2**31) <= fixed.envelope_min - fixed.offset_q23 and fixed.envelope_max - fixed.offset_q23 < 2**31
+    assert all(0 <= r < 2**32 for r in fixed.scale_recip)
+    assert all(-(2**31) <= m < 2**31 for m in fixed.mmax_q23)
+    frames = make_stream(seed=4, n=6000)
+    ref = _native_equals_reference(tmp_path, fixed, frames)
+    env = ReferencePredictor(fixed).envelope(frames)
+    float_rest = gate.is_rest(magnitude(env / 2**INPUT_SHIFT))
+    assert np.array_equal(ref["prototype"] == NO_PROTOTYPE, float_rest)
+    if case in ("gain-max-always-rest", "rest-magnitude-huge"):
+        assert float_rest.all() and any("always outputs rest" in n for n in fixed.notes)
+    if case == "rest-magnitude-negative-never-rest":
+        assert not float_rest.any() and any("never fires" in n for n in fixed.notes)
+    if any("scale is always 0" in n for n in fixed.notes):
+        assert case in ("offset-divisor-min", "gain-max-always-rest", "rest-magnitude-huge")
+        assert not ref["scale_q15"].any()
