@@ -105,6 +105,7 @@ GENERATE_CASES = {
                                      ["cannot be represented in 32-bit", "prototype"]),
     "model-sample-rate-200.5": (_set("filter.sample_rate", 200.5), [], ["sample rate", "200.5 Hz", "whole number"]),
     "model-sample-rate-20000": (_set("filter.sample_rate", 20000.0), [], ["sample rate", "20000.0 Hz", "10000"]),
+    "model-cutoff-1e-4-hz": (_set("filter.cutoff_hz", 1e-4), [], ["cut-off", "0.0001 Hz", "1/10000"]),
     "model-17-channels": (_channels(17), [], ["17 channels", "1 to 16"]),
     "model-256-gestures": (_gestures(256), [], ["256 gestures", "1 to 255"]),
     "model-65535-prototypes": (_prototypes(65535), [], ["65535 prototypes", "1 to 65534"]),

@@ -258,3 +258,24 @@ def test_extreme_gate_values_give_constants_that_fit_and_agree(tmp_path, case):
     if any("scale is always 0" in n for n in fixed.notes):
         assert case in ("offset-divisor-min", "gain-max-always-rest", "rest-magnitude-huge")
         assert not ref["scale_q15"].any()
+
+
+@pytest.mark.parametrize("rate, cutoff", [(200.0, 1.0), (10000.0, 1.0), (200.0, 0.05), (10.0, 1.0)])
+def test_envelope_bound_covers_the_quantised_filter(rate, cutoff):
+    """The firmware runs the Q31 coefficients: their worst case (128 x the positive and negative
+    parts of the impulse response) lies inside [ENVELOPE_MIN, ENVELOPE_MAX] too."""
+    import dataclasses
+
+    from scipy import signal
+
+    from myogen.envelope import LowpassDesign
+
+    design = LowpassDesign(rate, cutoff)
+    fixed = quantize(dataclasses.replace(make_model(seed=2), design=design))
+    b, a = design.q31().as_float()
+    impulse = np.zeros(int(40 * rate / cutoff))
+    impulse[0] = 1.0
+    h = signal.lfilter(b, a, impulse)
+    assert fixed.envelope_max >= 128 * h[h > 0].sum() * 2**INPUT_SHIFT
+    assert fixed.envelope_min <= 128 * h[h < 0].sum() * 2**INPUT_SHIFT
+    assert fixed.sample_rate_hz == int(rate)

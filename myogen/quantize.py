@@ -45,6 +45,7 @@ from dataclasses import asdict, dataclass
 from fractions import Fraction
 
 import numpy as np
+from scipy import signal
 
 from . import __version__
 from .biquad_q31 import BiquadQ31
@@ -63,6 +64,8 @@ MAX_CHANNELS = 16
 MAX_GESTURES = 255  # a gesture index is a uint8_t
 MAX_PROTOTYPES = 0xFFFE  # a prototype index is a uint16_t; 0xFFFF means "rest, none searched"
 SAMPLE_RATE_RANGE_HZ = (1, 10000)
+#: Lowest cut-off, as a fraction of the rate (1 Hz at 10 kHz): below it Q31 coefficients lose the DC gain.
+MAX_RATE_PER_CUTOFF = 10000
 SCALE_ONE_Q15 = 32767
 #: Smallest (m_max - m0) the scale reciprocal can represent: 32767 * 2**32 / span < 2**32.
 MIN_SPAN_Q23 = 32768
@@ -311,6 +314,28 @@ def _sample_rate_hz(rate: float) -> int:
     return int(rate)
 
 
+def _section(design) -> BiquadQ31:
+    """The Q31 section, refused when the cut-off is too low for Q31 coefficients or for the bound."""
+    if design.sample_rate / design.cutoff_hz > MAX_RATE_PER_CUTOFF:
+        raise ParameterError(
+            f"envelope filter: a cut-off of {design.cutoff_hz!r} Hz at {design.sample_rate!r} Hz is below "
+            f"1/{MAX_RATE_PER_CUTOFF} of the sample rate; its Q31 coefficients and bound are not reliable"
+        )
+    try:
+        return design.q31()
+    except ValueError as exc:
+        raise ParameterError(f"envelope filter ({design.cutoff_hz!r} Hz at {design.sample_rate!r} Hz): {exc}") from None
+
+
+def _section_bounds(section: BiquadQ31, design, peak: int = 128) -> tuple[float, float]:
+    """Like :func:`myogen.envelope.envelope_bounds`, for the quantised coefficients."""
+    b, a = section.as_float()
+    impulse = np.zeros(int(40 * design.sample_rate / design.cutoff_hz))
+    impulse[0] = 1.0
+    h = signal.lfilter(b, a, impulse)
+    return peak * float(h[h < 0].sum()), peak * float(h[h > 0].sum())
+
+
 def _float_rest(total: int, channels: int, threshold: float) -> bool:
     """The float pipeline's gate for envelope sum ``total`` (Q31): mean(E / 2**23) < t.
 
@@ -365,8 +390,11 @@ def _quantize(model: Model, accumulator_bits: int | None) -> FixedModel:
     notes: list[str] = []
     saturated: list[str] = []  # a constant saturated to what the model then always does: also warned
     d = model.channels
-    section: BiquadQ31 = model.design.q31()
+    section = _section(model.design)
     lo, hi = envelope_bounds(model.design)
+    # the firmware runs the quantised section: its bound counts too
+    q_lo, q_hi = _section_bounds(section, model.design)
+    lo, hi = min(lo, q_lo), max(hi, q_hi)
     e_min = int(math.floor(lo * (1 << INPUT_SHIFT))) - ENVELOPE_MARGIN_Q31
     e_max = int(math.ceil(hi * (1 << INPUT_SHIFT))) + ENVELOPE_MARGIN_Q31
     if e_max > INT32_MAX or e_min < INT32_MIN:
