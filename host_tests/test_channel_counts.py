@@ -108,3 +108,14 @@ def test_qemu_image_is_bit_exact_for_other_channel_counts(tmp_path, channels):
     elf = build_firmware(gen, tmp_path / "fw", "qemu", build_dir=tmp_path / "build", generated_werror=True)["elf"]
     frames = make_stream(seed=channels, n=20000, channels=channels)
     assert run_qemu(elf, frames).tobytes() == predict_stream(fixed, frames).tobytes()
+
+
+@pytest.mark.parametrize("channels", (3, 16))
+def test_fixed_model_json_round_trips_the_channel_decisions(channels):
+    import json
+
+    from myogen.quantize import FixedModel
+
+    fixed = quantize(_model(channels))
+    again = FixedModel.from_dict(json.loads(fixed.to_json()))
+    assert again == fixed and again.magnitude_shift == (None if channels == 3 else 4)

@@ -8,6 +8,7 @@ carries nothing new between 50 Hz samples, and fewer samples keep kNN fast).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Callable
 
@@ -212,7 +213,10 @@ def _fixed_point_predict(feats: Features, config: TrainingConfig, protos, labels
 
     model = _model(feats, config, protos, labels, gate)
     env_q31 = np.rint(feats.envelope[te] * RAW_PER_Q31).astype(np.int64)
-    return ReferencePredictor(quantize(model)).decide(env_q31)["gesture"].astype(np.int64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a saturated gate is said once, for the final model, not per fold
+        fixed = quantize(model)
+    return ReferencePredictor(fixed).decide(env_q31)["gesture"].astype(np.int64)
 
 
 def _scores(y_true, y_pred) -> dict:
