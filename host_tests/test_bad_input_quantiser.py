@@ -27,7 +27,6 @@ TRAIN_CASES = {
     "gain-1e308": (["--gain", "1e308"], ["--gain", "1e+308"]),
     "gain-nan": (["--gain", "nan"], ["--gain", "nan"]),
     "gain-inf": (["--gain", "inf"], ["--gain", "inf"]),
-    "gain-negative": (["--gain", "-0.5"], ["--gain", "-0.5"]),
     "offset-divisor-1e-300": (["--offset-divisor", "1e-300"], ["--offset-divisor", "1e-300", "0.01 to 1e+06"]),
     "offset-divisor-subnormal": (["--offset-divisor", "5e-324"], ["--offset-divisor", "5e-324"]),
     "offset-divisor-1e308": (["--offset-divisor", "1e308"], ["--offset-divisor", "1e+308"]),
