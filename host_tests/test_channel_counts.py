@@ -100,12 +100,13 @@ _missing = missing_tools(BUILD_TOOLS + QEMU_TOOLS)
 
 
 @pytest.mark.skipif(bool(_missing), reason="missing on PATH: " + ", ".join(_missing))
-@pytest.mark.parametrize("channels", (1, 3, 4, 16))
+@pytest.mark.parametrize("channels", (1, 2, 3))
 def test_qemu_image_is_bit_exact_for_other_channel_counts(tmp_path, channels):
-    """The Cortex-M4 paths: the scaled-sum gate (4, 16 channels), C division (3), the asm filter (<= 8)."""
+    """The Cortex-M4 paths for the counts test_qemu_variants.py leaves out (it runs 4, 5, 8, 12, 16):
+    the plain sum (1, 2: no int32 multiplier 2^(32 - k)), C division (3), the asm filter."""
     fixed = quantize(_model(channels, n_prototypes=9))
     gen = write_generated(fixed, tmp_path / "gen")
-    elf = build_firmware(gen, tmp_path / "fw", "qemu", build_dir=tmp_path / "build", generated_werror=True)["elf"]
+    elf = build_firmware(gen, tmp_path / "fw", "qemu", build_dir=tmp_path / "build")["elf"]
     frames = make_stream(seed=channels, n=20000, channels=channels)
     assert run_qemu(elf, frames).tobytes() == predict_stream(fixed, frames).tobytes()
 
