@@ -162,7 +162,8 @@ def header_fails_its_static_assert(g):
 COMPILER = [
     (syntax_error_in_myogen_c, "qemu", r"myogen\.c:\d+:\d+: error: expected ';' before 'oops'"),
     (warning_in_generated_code, "mk22", r"myogen\.c:\d+:\d+: error: unused variable 'spare' \[-Werror=unused-variable\]"),
-    (constant_beyond_its_type, "qemu", r"myogen\.c:\d+:\d+: error: conversion from .* may change value \[-Werror=conversion\]"),
+    (constant_beyond_its_type, "qemu",
+     r"myogen_model\.h:\d+:\d+: error: static assertion failed: \"magnitude - offset must fit int32_t\""),
     (header_fails_its_static_assert, "mk22",
      r"myogen_model\.h:\d+:\d+: error: static assertion failed: \"gesture index must fit uint8_t\""),
 ]

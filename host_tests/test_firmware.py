@@ -372,14 +372,21 @@ def test_board_frame_rates():
         board_frame_rate("stm32")
 
 
-def _with_sample_rate(gen: Path, value: str) -> None:
+def _with_sample_rate(gen: Path, value: str | None) -> None:
+    """Replace the header's MYOGEN_SAMPLE_RATE_HZ with ``value`` (None: remove it)."""
     header = gen / "myogen_model.h"
-    header.write_text(header.read_text().replace(
-        "#define MYOGEN_CHANNELS", f"#define MYOGEN_SAMPLE_RATE_HZ {value}\n#define MYOGEN_CHANNELS", 1))
+    line = "" if value is None else f"#define MYOGEN_SAMPLE_RATE_HZ {value}\n"
+    text, n = re.subn(r"#define MYOGEN_SAMPLE_RATE_HZ [^\n]*\n", lambda _: line, header.read_text(), count=1)
+    assert n == 1
+    if value is None:  # and its _Static_assert, as in a header from before the rate was recorded
+        text = re.sub(r"_Static_assert\(MYOGEN_SAMPLE_RATE_HZ[^\n]*\n", "", text)
+    header.write_text(text)
 
 
 def test_model_sample_rate_is_read_from_the_header(predictor, tmp_path):
     gen = Path(shutil.copytree(predictor[0], tmp_path / "gen"))
+    assert model_sample_rate(gen) == 200  # the quantiser records the recording's rate
+    _with_sample_rate(gen, None)
     assert model_sample_rate(gen) is None  # a header from before the rate was recorded
     for text, rate in (("100", 100), ("200u", 200), ("(1000U) /* Hz */", 1000)):
         shutil.copyfile(predictor[0] / "myogen_model.h", gen / "myogen_model.h")

@@ -26,7 +26,8 @@ checks it, from the same predicates the template uses):
   count (its scalar tail);
 * the 64-bit accumulator for every metric, and SMLALD at ``-O0``;
 * channel layouts: 4 (one word of samples in the assembly filter), 5, 8,
-  12 and 16 (``asm_filter`` off, ``sum29`` off, ``wide`` magnitude);
+  12 and 16 (``asm_filter`` off; the scaled-sum gate of 4, 8 and 16
+  channels on and off; the magnitude as C division for 5 and 12);
 * filter coefficients: the usual low-pass, a 95 Hz cut-off (c1 < 0 and
   ``low_sum_fits`` false: the carry-propagating sum) and b0 != b2 (which no
   Butterworth design gives, so the coefficient is changed by one LSB in the
@@ -233,8 +234,8 @@ def template_paths(v: Variant, fixed: FixedModel) -> dict:
         "dot_product_search": fixed.dot_product_search,
         "fast_pack": fast_pack,
         "saturation": fixed.features_need_saturation,
-        "sum29": fixed.channels <= 8 and abs(fixed.gate_sum) < 2 ** 34,
-        "wide": fixed.channels > 8,
+        "sum29": fixed.scaled_sum_gate,
+        "divided_magnitude": fixed.magnitude_shift is None,
         "odd_channels": fixed.channels % 2 == 1,
         "low_sum_fits": (min(0, c1) + min(0, c2) >= -(2 ** 31)) and (max(0, c1) + max(0, c2) < 2 ** 31),
         "c1_negative": c1 < 0,
@@ -254,7 +255,7 @@ def required_paths() -> list[dict]:
     for build in ("dsp-c", "portable"):
         need.append({"build": build, "metric": "euclidean"})
         need.append({"build": build, "metric": "euclidean", "unroll": False})
-        need.append({"build": build, "wide": True})
+        need.append({"build": build, "divided_magnitude": True})
         need.append({"build": build, "dot_product_search": False, "metric": "euclidean", "accumulator": 64}
                     if build == "dsp-c" else {"build": build, "accumulator": 64})
     need += [
@@ -266,7 +267,8 @@ def required_paths() -> list[dict]:
         {"build": "dsp-c", "metric": "euclidean", "odd_channels": True},
         {"build": "asm", "saturation": True}, {"build": "asm", "saturation": False},
         {"build": "asm", "asm_filter": True, "high_word": False},
-        {"build": "asm", "asm_filter": False, "wide": True, "sum29": False},
+        {"build": "asm", "asm_filter": False, "divided_magnitude": True, "sum29": False},
+        {"build": "asm", "asm_filter": False, "sum29": True},
         {"build": "dsp-c", "sum29": True}, {"build": "dsp-c", "sum29": False},
         {"build": "asm", "low_sum_fits": False, "c1_negative": True},
         {"build": "dsp-c", "low_sum_fits": False},

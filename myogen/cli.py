@@ -348,7 +348,8 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
                    f"(no rest gate: {_pct(r['accuracy_no_gate'])})")
         if "accuracy_fixed" in r:
             delta = 100 * (r["accuracy_fixed"] - r["accuracy"])
-            click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation)")
+            click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation; "
+                       f"differs from the float model on at most {100 * r['max_fixed_disagreement']:.2f} % of a fold's frames)")
     click.echo(f"generated C: {out_dir / 'generated'} (feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance, bound {fixed.distance_bound})")
     if "skipped" in firmware:
@@ -529,7 +530,7 @@ def generate(model_dir, out_dir, force, accumulator):
 
     inputs = [("the model", model_dir if model_dir.is_file() else model_dir / "model.json")]
     check_dir_output(out_dir, force, "--out", inputs)
-    fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator))
+    fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator), where=str(model_dir))
     write_generated(fixed, out_dir, force=force, option="--out", inputs=inputs)
     click.echo(f"generated {out_dir}: {fixed.n_prototypes} prototypes, feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance (bound {fixed.distance_bound})")

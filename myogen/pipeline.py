@@ -358,7 +358,10 @@ def _fixed_point_predict(feats: Features, config: TrainingConfig, protos, labels
 
     model = _model(feats, config, protos, labels, gate)
     env_q31 = np.rint(feats.envelope[te] * RAW_PER_Q31).astype(np.int64)
-    return ReferencePredictor(quantize(model)).decide(env_q31)["gesture"].astype(np.int64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a saturated gate is said once, for the final model, not per fold
+        fixed = quantize(model)
+    return ReferencePredictor(fixed).decide(env_q31)["gesture"].astype(np.int64)
 
 
 def _scores(y_true, y_pred) -> dict:
@@ -440,7 +443,9 @@ def evaluate(
     same without the gate, per-fold figures, confusion matrix (summed over
     folds), active error and instability. For the 1-NN methods also the
     accuracy of the quantised model on the same folds (``accuracy_fixed``):
-    what the firmware would score, to state what quantisation costs.
+    what the firmware would score, to state what quantisation costs; and
+    the share of test frames where it decides differently from the float
+    model (``fixed_disagreement`` per fold, ``max_fixed_disagreement``).
 
     Folds that cannot be scored (see :func:`plan_folds`) are skipped with a
     warning each and listed under ``skipped_folds``; ``folds`` counts the
@@ -500,6 +505,8 @@ def evaluate(
                 fixed_scores = _scores(y, fixed)
                 fold["accuracy_fixed"] = fixed_scores["accuracy"]
                 fold["balanced_accuracy_fixed"] = fixed_scores["balanced_accuracy"]
+                # what quantising changed: test frames where firmware and float model decide differently
+                fold["fixed_disagreement"] = float(np.mean(fixed != gated))
             if rest is not None:
                 fold["active_error"] = float(active_error(y, gated, rest))
             fold["instability"] = float(instability(y, gated))
@@ -509,6 +516,8 @@ def evaluate(
             for key in per_fold[0]
             if key not in ("repetition", "test_frames")
         }
+        if "fixed_disagreement" in summary:
+            summary["max_fixed_disagreement"] = max(f["fixed_disagreement"] for f in per_fold)
         summary["folds"] = per_fold
         summary["confusion"] = confusion.tolist()
         results[method] = summary
