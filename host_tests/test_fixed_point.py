@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from myogen.codegen import render, write_generated
 from myogen.envelope import INPUT_SHIFT
-from myogen.errors import DataError
+from myogen.errors import DataError, ParameterError
 from myogen.native import build_host_runner, load_native, run_host_runner
 from myogen.quantize import FixedModel, quantize
 from myogen.reference import NO_PROTOTYPE, ReferencePredictor, c_div, isqrt_u32, predict_stream
@@ -78,11 +78,24 @@ def test_ties_go_to_the_lowest_prototype_index(tmp_path):
     assert fixed.prototypes[0] == fixed.prototypes[1]
 
 
-def test_prototypes_beyond_the_range_are_clipped_and_noted():
-    fixed = quantize(make_model(seed=1, extremes=True))
+@pytest.mark.parametrize("normalization", NORMALIZATIONS)
+def test_prototypes_beyond_the_features_are_kept_not_clipped(normalization):
+    """[VMIN, VMAX] grows to hold every prototype; each is its float value, rounded."""
+    model = make_model(seed=1, extremes=True, normalization=normalization)
+    fixed = quantize(model)
     p = fixed.prototype_array()
-    assert p.max() == fixed.vmax and p.min() == fixed.vmin
-    assert any("clipped" in note for note in fixed.notes)
+    assert np.array_equal(p, np.rint(model.prototypes * fixed.value_scale))
+    assert p.max() == fixed.vmax and p.min() == fixed.vmin  # the extremes set the range
+    assert fixed.vmin < fixed.feature_min and fixed.feature_max < fixed.vmax
+    assert not any("clipped" in note for note in fixed.notes)
+    assert fixed.distance_bound == {"euclidean": 8 * (fixed.vmax - fixed.vmin) ** 2}[fixed.metric]
+
+
+@pytest.mark.parametrize("normalization, value", [("none", 1e9), ("none", -1e7), ("l2", 1e5), ("l1", 3e5)])
+def test_a_prototype_no_scale_can_hold_is_refused(normalization, value):
+    model = make_model(seed=1, extremes=True, normalization=normalization, extreme_value=value)
+    with pytest.raises(ParameterError, match="cannot be represented"):
+        quantize(model)
 
 
 @pytest.mark.parametrize("normalization", NORMALIZATIONS)
@@ -98,9 +111,11 @@ def test_distance_bound_is_the_true_worst_case(normalization, metric):
         assert fixed.distance_bound <= 2**31 - 1
     # the feature range really contains every envelope the filter can produce
     assert fixed.envelope_max < 2**31 and fixed.envelope_min > -(2**31)
+    assert fixed.vmin <= fixed.feature_min and fixed.feature_max <= fixed.vmax
+    assert fixed.vmin <= fixed.prototype_array().min() and fixed.prototype_array().max() <= fixed.vmax
     if normalization == "none":
-        assert fixed.vmin <= fixed.envelope_min >> fixed.feature_shift
-        assert fixed.vmax >= fixed.envelope_max >> fixed.feature_shift
+        assert fixed.feature_min == fixed.envelope_min >> fixed.feature_shift
+        assert fixed.feature_max == fixed.envelope_max >> fixed.feature_shift
 
 
 def test_gate_threshold_has_no_off_by_one():
@@ -198,3 +213,69 @@ def test_sanitized_host_build_runs_clean_and_agrees(tmp_path, normalization):
         frames = make_stream(seed=21, n=20000)
         out = run_host_runner(runner, frames)  # a sanitizer report exits non-zero and raises
         assert np.array_equal(out, predict_stream(fixed, frames))
+
+
+GATE_EXTREMES = {
+    "gain-subnormal": dict(gain=5e-324),
+    "gain-1e-300": dict(gain=1e-300),
+    "gain-max-always-rest": dict(gain=1000.0, rest_magnitude=5.0),
+    "rest-magnitude-huge": dict(rest_magnitude=1e300),
+    "rest-magnitude-negative-never-rest": dict(rest_magnitude=-50.0),
+    "offset-divisor-min": dict(offset_divisor=0.01),
+    "offset-divisor-max": dict(offset_divisor=1e6),
+}
+
+
+@pytest.mark.parametrize("case", GATE_EXTREMES, ids=list(GATE_EXTREMES))
+def test_extreme_gate_values_give_constants_that_fit_and_agree(tmp_path, case):
+    """Each constant fits its C type; saturated ones keep reference, C and the float gate equal."""
+    import dataclasses
+    import warnings
+
+    from myogen.proportional import magnitude
+
+    kw = GATE_EXTREMES[case]
+    model = make_model(seed=7)
+    gate = dataclasses.replace(model.gate, **kw)
+    model = dataclasses.replace(model, gate=gate)
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        fixed = quantize(model)
+    lo, hi = fixed.sum_range
+    assert lo <= fixed.gate_sum <= hi + 1 and abs(fixed.gate_sum) < 2**63
+    assert -(2**31) <= fixed.envelope_min - fixed.offset_q23 and fixed.envelope_max - fixed.offset_q23 < 2**31
+    assert all(0 <= r < 2**32 for r in fixed.scale_recip)
+    assert all(-(2**31) <= m < 2**31 for m in fixed.mmax_q23)
+    frames = make_stream(seed=4, n=6000)
+    ref = _native_equals_reference(tmp_path, fixed, frames)
+    env = ReferencePredictor(fixed).envelope(frames)
+    float_rest = gate.is_rest(magnitude(env / 2**INPUT_SHIFT))
+    assert np.array_equal(ref["prototype"] == NO_PROTOTYPE, float_rest)
+    if case in ("gain-max-always-rest", "rest-magnitude-huge"):
+        assert float_rest.all() and any("always outputs rest" in n for n in fixed.notes)
+    if case == "rest-magnitude-negative-never-rest":
+        assert not float_rest.any() and any("never fires" in n for n in fixed.notes)
+    if any("scale is always 0" in n for n in fixed.notes):
+        assert case in ("offset-divisor-min", "gain-max-always-rest", "rest-magnitude-huge")
+        assert not ref["scale_q15"].any()
+
+
+@pytest.mark.parametrize("rate, cutoff", [(200.0, 1.0), (10000.0, 1.0), (200.0, 0.05), (10.0, 1.0)])
+def test_envelope_bound_covers_the_quantised_filter(rate, cutoff):
+    """The firmware runs the Q31 coefficients: their worst case (128 x the positive and negative
+    parts of the impulse response) lies inside [ENVELOPE_MIN, ENVELOPE_MAX] too."""
+    import dataclasses
+
+    from scipy import signal
+
+    from myogen.envelope import LowpassDesign
+
+    design = LowpassDesign(rate, cutoff)
+    fixed = quantize(dataclasses.replace(make_model(seed=2), design=design))
+    b, a = design.q31().as_float()
+    impulse = np.zeros(int(40 * rate / cutoff))
+    impulse[0] = 1.0
+    h = signal.lfilter(b, a, impulse)
+    assert fixed.envelope_max >= 128 * h[h > 0].sum() * 2**INPUT_SHIFT
+    assert fixed.envelope_min <= 128 * h[h < 0].sum() * 2**INPUT_SHIFT
+    assert fixed.sample_rate_hz == int(rate)

@@ -1,9 +1,11 @@
 """The ``myogen`` command line.
 
 Exit status: 0 success, 2 bad usage or bad input (one line on stderr, no
-traceback), 1 internal failure, and for ``verify`` 1 when any frame differs.
-Output directories and files are written atomically: a failed run leaves
-nothing half-written and an existing output is replaced only with --force.
+traceback), 1 internal failure, and for ``verify`` 1 when any frame differs;
+130 after Ctrl-C and 143 after SIGTERM.
+Outputs are written through :mod:`myogen.outputs`: atomically (a failed,
+interrupted or terminated run leaves nothing half-written), never over an
+input, and an existing output is replaced only with --force.
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ import functools
 import json
 import os
 import re
-import shutil
 import sys
 import tempfile
 import time
@@ -25,9 +26,12 @@ import numpy as np
 
 from . import __version__
 from .errors import MyogenError, ParameterError
+from .firmware import OPT_LEVELS
 from .gestures import parse_gesture_list
-from .importers import MAX_LINE_BYTES, MAX_TEXT_BYTES
-from .recording import MAX_FRAMES, MAX_SAMPLE_RATE, MIN_SAMPLE_RATE
+from .limits import (MAX_FEATURE_RATE_HZ, MAX_FRAMES, MAX_K, MAX_LINE_BYTES, MAX_PRESENTATIONS, MAX_PROTOTYPES,
+                     MAX_REDUCTION_WORK, MAX_SAMPLE_RATE_HZ, MAX_SEED, MAX_SETTLE_S, MAX_TEXT_BYTES, MIN_FEATURE_RATE_HZ,
+                     MIN_LEARNING_RATE, MIN_SAMPLE_RATE_HZ)
+from .outputs import FORCE_HELP, StagedDir, StagedFile, Terminated, check_dir_output, signals_clean_up
 
 FORMAT_CHOICES = ("auto", "myo-readings", "cote-allard", "libemg", "csv", "npz")
 
@@ -45,7 +49,7 @@ more than that is an error naming the file and the first bad line.
 \b
 Limits, refused by their cost before the data is held in memory: text
 files up to {MAX_TEXT_BYTES >> 30} GiB with lines up to {MAX_LINE_BYTES >> 10} KiB, {MAX_FRAMES:,} frames in
-all, sample rates {MIN_SAMPLE_RATE:g}..{MAX_SAMPLE_RATE:g} Hz.
+all, sample rates {MIN_SAMPLE_RATE_HZ:g}..{MAX_SAMPLE_RATE_HZ:g} Hz.
 With --gestures, the files and lines of other gestures are not read.
 """
 
@@ -66,9 +70,12 @@ def user_errors(fn):
         old = warnings.showwarning
         warnings.showwarning = show
         try:
-            return fn(*args, **kwargs)
+            with signals_clean_up():  # SIGTERM unwinds like Ctrl-C: staging outputs are removed
+                return fn(*args, **kwargs)
         except MyogenError as exc:
             _fail(str(exc))
+        except Terminated:
+            _fail("terminated", 143)
         except KeyboardInterrupt:
             _fail("interrupted", 130)
         finally:
@@ -129,10 +136,11 @@ def data_options(fn):
                           "Default: every gesture in the data."),
         click.option("--settle", type=float, default=0.5, show_default=True,
                      help="Seconds dropped after every label change (and at the start of every file): the 1 Hz "
-                          "envelope lags the muscle, so those frames still carry the previous gesture."),
+                          "envelope lags the muscle, so those frames still carry the previous gesture. "
+                          f"0 to {MAX_SETTLE_S:g} s."),
         click.option("--feature-rate", type=float, default=50.0, show_default=True,
                      help="Rate (Hz) at which settled frames are used for fitting and scoring; the filter "
-                          "always runs on every frame."),
+                          f"always runs on every frame. {MIN_FEATURE_RATE_HZ:g} to {MAX_FEATURE_RATE_HZ:g} Hz."),
         click.option("--envelope", type=click.Choice(["fixed", "float"]), default="fixed", show_default=True,
                      help="Train on the firmware's fixed-point envelope or on scipy's float envelope."),
     ]
@@ -146,11 +154,16 @@ def model_options(fn):
         click.option("--reduction", type=click.Choice(["dsm", "lvq3", "none"]), default="dsm", show_default=True,
                      help="Prototype reduction; none keeps every training sample (plain 1-NN)."),
         click.option("--prototypes", type=int, default=None,
-                     help="Number of prototypes M (at least one per gesture). Default: one per gesture."),
-        click.option("--iterations", type=int, default=40, show_default=True, help="Training iterations."),
+                     help="Number of prototypes M (at least one per gesture, at most "
+                          f"{MAX_PROTOTYPES}: the firmware's uint16_t index). Default: one per gesture."),
+        click.option("--iterations", type=int, default=40, show_default=True,
+                     help=f"Training iterations, 1 to {MAX_PRESENTATIONS:.0e}. Refused before training when "
+                          f"iterations x frames (per pass) exceeds {MAX_PRESENTATIONS:.0e} presentations or "
+                          f"presentations x prototypes exceeds {MAX_REDUCTION_WORK:.0e} distance evaluations."),
         click.option("--iteration-unit", type=click.Choice(["pass", "sample"]), default="pass", show_default=True,
                      help="What one iteration is: a pass over all samples (the paper) or one sample (KEEL)."),
-        click.option("--learning-rate", type=float, default=0.01, show_default=True, help="DSM/LVQ3 learning rate."),
+        click.option("--learning-rate", type=float, default=0.01, show_default=True,
+                     help=f"DSM/LVQ3 learning rate, {MIN_LEARNING_RATE:g} to below 1."),
         click.option("--init", type=click.Choice(["mean", "median", "random"]), default="mean", show_default=True,
                      help="Prototype initialisation: class means, class medians or stratified random samples."),
         click.option("--metric", type=click.Choice(["euclidean", "manhattan", "chebyshev", "mahalanobis"]),
@@ -163,7 +176,8 @@ def model_options(fn):
                      help="Rest gate: rest when the magnitude is below gain x mean rest magnitude; 0 disables."),
         click.option("--offset-divisor", type=float, default=5.0, show_default=True,
                      help="Proportional scale starts at threshold / offset-divisor."),
-        click.option("--seed", type=int, default=0, show_default=True, help="Seed for shuffles and random init."),
+        click.option("--seed", type=int, default=0, show_default=True,
+                     help=f"Seed for shuffles and random init, 0 to {MAX_SEED}."),
     ]
     for opt in reversed(opts):
         fn = opt(fn)
@@ -203,52 +217,41 @@ def _load(sources, fmt, gestures, progress):
 
 def _provenance(rec, paths) -> dict:
     return {
-        "sources": [str(p) for p in paths],
-        "files": list(rec.sources),
+        "sources": [_source_name(p) for p in paths],
+        "files": [_file_name(f, paths) for f in rec.sources],
         "frames": rec.n_frames,
         "sample_rate": rec.sample_rate,
         "frames_per_gesture": rec.counts(),
     }
 
 
-class AtomicDir:
-    """Build a directory beside its destination, move it into place at the end."""
-
-    def __init__(self, dest: Path, force: bool, option: str = "--out"):
-        self.dest = dest
-        if dest.exists() and not force:
-            raise ParameterError(f"{option} {dest} already exists (use --force to replace it)")
-        if dest.exists() and not dest.is_dir():
-            raise ParameterError(f"{option} {dest} exists and is not a directory")
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}-", dir=dest.parent))
-
-    def commit(self) -> None:
-        if self.dest.exists():
-            old = self.dest.with_name(f".{self.dest.name}-old-{os.getpid()}")
-            os.replace(self.dest, old)
-            os.replace(self.tmp, self.dest)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(self.tmp, self.dest)
-
-    def discard(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
+def _source_name(path) -> str:
+    """A source as model.json records it: its own name, never the folders above it (they can name a patient)."""
+    return Path(path).resolve().name or str(path)
 
 
-def _write_file_atomic(path: Path, text: str, force: bool, option: str) -> None:
-    if path.exists() and not force:
-        raise ParameterError(f"{option} {path} already exists (use --force to replace it)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
+def _file_name(name: str, paths) -> str:
+    """A file of a source, relative to the source (``session/3.txt``); importers' notes pass unchanged."""
+    file = Path(name)
     try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        is_path = file.is_absolute() or file.exists()
+    except (OSError, ValueError):  # too long or a NUL: not a file name
+        is_path = False
+    if not is_path:
+        return name  # a note, e.g. where a .npz recording was cut from
+    resolved = file.resolve()
+    for p in paths:
+        root = Path(p).resolve()
+        if resolved == root or root in resolved.parents:
+            return "/".join((root.name, *resolved.relative_to(root).parts))
+    return file.name if file.is_absolute() else name
+
+
+def _staged_file(path: Path, force: bool, option: str, inputs) -> StagedFile:
+    """Check and stage a file output before the work; discarded when the command ends without writing it."""
+    staged = StagedFile(path, force, option, inputs)
+    click.get_current_context().call_on_close(staged.discard)
+    return staged
 
 
 def _pct(v) -> str:
@@ -283,7 +286,7 @@ def main():
 @click.argument("sources", nargs=-1, type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
               help="Model directory to write (model.json, generated/, firmware/).")
-@click.option("--force", is_flag=True, help="Replace --out if it exists.")
+@click.option("--force", is_flag=True, help="Replace --out if it exists. " + FORCE_HELP)
 @click.option("--no-firmware", is_flag=True, help="Skip the arm-none-eabi build even if the toolchain is there.")
 @click.option("--no-cv", is_flag=True, help="Skip the cross-validation (faster; no accuracy printed).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
@@ -298,47 +301,39 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     (float and fixed-point) and a summary of what was written.
     """
     from .codegen import write_generated
-    from .pipeline import REDUCTION_OF_METHOD, evaluate, extract_features, fit_model
+    from .importers import demo_path
+    from .pipeline import REDUCTION_OF_METHOD, extract_features, fit_model
     from .quantize import quantize
 
     progress = Progress(quiet)
     config = _config(**kw)
-    staging = AtomicDir(out_dir, force)
-    try:
+    # claimed (and proved writable) before the long work; discarded on any failure
+    with StagedDir(out_dir, force, "--out", [("the source", p) for p in (sources or [demo_path()])]) as staging:
         rec, paths = _load(sources, fmt, gestures, progress)
         feats = extract_features(rec, config)
+        config.check_deployable(len(feats.labels))  # before the CV, which may take a while
         progress(f"{len(feats.labels)} training frames after a {config.settle:g} s settle trim at "
                  f"{config.feature_rate:g} Hz")
         method = {v: k for k, v in REDUCTION_OF_METHOD.items()}[config.reduction]
-        cv = None
-        if not no_cv:
-            cv = evaluate(feats, config, (method,), progress=progress)
+        cv, evaluation = _cross_validate(feats, config, method, no_cv, progress)
         progress("fitting the final model on all data")
         model = fit_model(feats, config, _provenance(rec, paths))
-        if cv is not None:
-            r = cv["methods"][method]
-            model = dataclasses.replace(model, evaluation={
-                "method": method, "folds": cv["folds"],
-                **{k: v for k, v in r.items() if k not in ("folds", "confusion")},
-                "confusion": r["confusion"],
-            })
+        if evaluation:
+            model = dataclasses.replace(model, evaluation=evaluation)
         fixed = quantize(model)
         for note in fixed.notes:
             progress(f"quantiser: {note}")
-        (staging.tmp / "model.json").write_text(model.to_json())
-        write_generated(fixed, staging.tmp / "generated")
-        firmware = _maybe_build_firmware(staging.tmp, no_firmware, progress)
-        staging.commit()
-    except BaseException:
-        staging.discard()
-        raise
+        with staging.writing():
+            staging.write_text("model.json", model.to_json())
+            write_generated(fixed, staging.path / "generated")
+            firmware = _maybe_build_firmware(staging.path, no_firmware, progress)
     progress.close()
     summary = {
         "model": str(out_dir / "model.json"),
         "gestures": list(model.gestures),
         "prototypes": int(len(model.prototypes)),
         "cross_validation": None if cv is None else {
-            "method": method, "folds": cv["folds"],
+            "method": method, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
             **{k: v for k, v in cv["methods"][method].items() if k not in ("folds", "confusion")},
         },
         "generated": str(out_dir / "generated"),
@@ -353,18 +348,44 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
                f"{len(model.prototypes)} prototypes, {model.metric}, normalise {model.normalization})")
     if cv is not None:
         r = cv["methods"][method]
-        click.echo(f"cross-validated ({cv['folds']} folds, leave one repetition out), {method}:")
+        skipped = f"; {len(cv['skipped_folds'])} skipped, see the warnings" if cv["skipped_folds"] else ""
+        click.echo(f"cross-validated ({cv['folds']} folds, leave one repetition out{skipped}), {method}:")
         click.echo(f"  accuracy {_pct(r['accuracy'])}  balanced {_pct(r['balanced_accuracy'])}  "
                    f"(no rest gate: {_pct(r['accuracy_no_gate'])})")
         if "accuracy_fixed" in r:
             delta = 100 * (r["accuracy_fixed"] - r["accuracy"])
-            click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation)")
+            click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation; "
+                       f"differs from the float model on at most {100 * r['max_fixed_disagreement']:.2f} % of a fold's frames)")
     click.echo(f"generated C: {out_dir / 'generated'} (feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance, bound {fixed.distance_bound})")
     if "skipped" in firmware:
         click.echo(f"firmware: not built: {firmware['skipped']}")
     for image in (v for k, v in firmware.items() if k != "skipped"):
         click.echo(f"firmware: {out_dir / 'firmware' / image['elf']} (flash {image['flash']} B, RAM {image['ram']} B)")
+
+
+def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[dict | None, dict]:
+    """train's CV step: (the evaluation, what model.json records); skipped with --no-cv.
+
+    Its requirements are its own: when no fold can be scored the model is
+    trained without CV (a warning says why), never refused for it.
+    """
+    from .crossval import NoUsableFold
+    from .pipeline import evaluate
+
+    if no_cv:
+        return None, {}
+    try:
+        cv = evaluate(feats, config, (method,), progress=progress)
+    except NoUsableFold as exc:
+        warnings.warn(f"{exc}; training on all data without cross-validation")
+        return None, {"method": method, "folds": 0, "skipped_folds": exc.skipped}
+    r = cv["methods"][method]
+    return cv, {
+        "method": method, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
+        **{k: v for k, v in r.items() if k not in ("folds", "confusion")},
+        "confusion": r["confusion"],
+    }
 
 
 def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
@@ -392,11 +413,13 @@ def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
               help="Comma-separated methods to compare.")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), default=None,
               help="Also write the full results (per fold, confusion matrices, every parameter) as JSON.")
-@click.option("--force", is_flag=True, help="Replace --json if it exists.")
+@click.option("--force", is_flag=True, help="Replace --json if it exists (never a file the command reads).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @data_options
 @model_options
-@click.option("--k", "k", type=int, default=1, show_default=True, help="k of the knn method (the others use 1-NN).")
+@click.option("--k", "k", type=int, default=1, show_default=True,
+              help=f"k of the knn method (the others use 1-NN), 1 to {MAX_K:.0e} and at most the smallest "
+                   "training fold.")
 @click.option("--weighting", type=click.Choice(["uniform", "inv_sqrt", "inverse", "inv_square", "inv_cube"]),
               default="uniform", show_default=True, help="Neighbour weighting of the knn method: 1, 1/sqrt(d), "
               "1/d, 1/d^2 or 1/d^3.")
@@ -419,8 +442,10 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     config.k, config.weighting = k, weighting
     config.check()
     method_list = tuple(m.strip() for m in methods.split(",") if m.strip())
-    if json_path is not None and json_path.exists() and not force:
-        raise ParameterError(f"--json {json_path} already exists (use --force to replace it)")
+    if json_path is not None:
+        from .importers import demo_path
+
+        json_out = _staged_file(json_path, force, "--json", [("the source", p) for p in (sources or [demo_path()])])
     rec, paths = _load(sources, fmt, gestures, progress)
     feats = extract_features(rec, config)
     t0 = time.monotonic()
@@ -442,21 +467,15 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
             click.echo(f"{name:<24}{_pct(c['accuracy_k1']):>8}{_pct(c['best_accuracy']):>8}{c['best_k']:>8}"
                        f"{sweep['relative_k'][c['best_k'] - 1]:>9.4f}")
     if json_path is not None:
-        _write_file_atomic(json_path, json.dumps(result, indent=1, sort_keys=True) + "\n", True, "--json")
+        json_out.write(json.dumps(result, indent=1, sort_keys=True) + "\n")
         progress(f"wrote {json_path}")
 
 
 def _fixed_model_for(model_dir: Path):
-    from .model import load_model
-    from .quantize import FixedModel, quantize
+    """The integer model predict/verify run, once its files are shown to belong to model.json."""
+    from .artefacts import checked_fixed_model
 
-    fixed_json = model_dir / "generated" / "fixed_model.json"
-    if fixed_json.is_file():
-        try:
-            return FixedModel.from_dict(json.loads(fixed_json.read_text()))
-        except (ValueError, TypeError, KeyError) as exc:
-            raise MyogenError(f"{fixed_json}: malformed ({exc})") from None
-    return quantize(load_model(model_dir))
+    return checked_fixed_model(model_dir)
 
 
 def _stream(source: Path, fmt: str):
@@ -472,7 +491,7 @@ def _stream(source: Path, fmt: str):
 @click.argument("source", type=click.Path(path_type=Path))
 @click.option("--csv", "csv_path", required=True, type=click.Path(path_type=Path), help="CSV file to write.")
 @click.option("--format", "fmt", type=click.Choice(FORMAT_CHOICES), default="auto", show_default=True)
-@click.option("--force", is_flag=True, help="Replace --csv if it exists.")
+@click.option("--force", is_flag=True, help="Replace --csv if it exists (never a file the command reads).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @user_errors
 def predict(model_dir, source, csv_path, fmt, force, quiet):
@@ -487,8 +506,9 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
     from .reference import predict_stream
 
     fixed = _fixed_model_for(model_dir)
-    if csv_path.exists() and not force:
-        raise ParameterError(f"--csv {csv_path} already exists (use --force to replace it)")
+    inputs = [("the source", source), ("the model", model_dir / "model.json"),
+              ("the model", model_dir / "generated" / "fixed_model.json")]
+    csv_out = _staged_file(csv_path, force, "--csv", inputs)
     progress = Progress(quiet)
     _, frames = _stream(source, fmt)
     progress(f"running {len(frames)} frames through the fixed-point reference")
@@ -496,7 +516,7 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
     names = np.asarray(fixed.gestures)
     rows = ["gesture,scale_q15"]
     rows += [f"{g},{s}" for g, s in zip(names[results["gesture"]], results["scale_q15"])]
-    _write_file_atomic(csv_path, "\n".join(rows) + "\n", force, "--csv")
+    csv_out.write("\n".join(rows) + "\n")
     counts = {g: int(c) for g, c in zip(fixed.gestures, np.bincount(results["gesture"], minlength=len(names)))}
     click.echo(f"{len(results)} frames -> {csv_path}: " + ", ".join(f"{g} {c}" for g, c in counts.items()))
 
@@ -504,7 +524,7 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
 @main.command()
 @click.argument("model_dir", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="Directory for the C files.")
-@click.option("--force", is_flag=True, help="Replace --out if it exists.")
+@click.option("--force", is_flag=True, help="Replace --out if it exists. " + FORCE_HELP)
 @click.option("--accumulator", type=click.Choice(["auto", "32", "64"]), default="auto", show_default=True,
               help="Distance accumulator width: auto takes 32 bits when the proved bound allows.")
 @user_errors
@@ -514,10 +534,10 @@ def generate(model_dir, out_dir, force, accumulator):
     from .model import load_model
     from .quantize import quantize
 
-    if out_dir.exists() and not force:
-        raise ParameterError(f"--out {out_dir} already exists (use --force to replace it)")
-    fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator))
-    write_generated(fixed, out_dir)
+    inputs = [("the model", model_dir if model_dir.is_file() else model_dir / "model.json")]
+    check_dir_output(out_dir, force, "--out", inputs)
+    fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator), where=str(model_dir))
+    write_generated(fixed, out_dir, force=force, option="--out", inputs=inputs)
     click.echo(f"generated {out_dir}: {fixed.n_prototypes} prototypes, feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance (bound {fixed.distance_bound})")
 
@@ -527,17 +547,28 @@ def generate(model_dir, out_dir, force, accumulator):
 @click.option("--board", type=click.Choice(["mk22", "qemu"]), default="mk22", show_default=True)
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
               help="Where the images go (default: GENERATED_DIR/../firmware).")
+@click.option("--force", is_flag=True, help="Replace the board's images in --out if they exist (other files "
+              "there are kept); --out may not be, contain or lie inside GENERATED_DIR.")
+@click.option("--opt", type=click.Choice(OPT_LEVELS), default=None,
+              help="Optimisation level instead of the default -O2.")
+@click.option("--define", "defines", multiple=True, metavar="NAME[=VALUE]",
+              help="Preprocessor definition for every source (repeatable), e.g. --define MYOGEN_PORTABLE.")
 @user_errors
-def build(generated_dir, board, out_dir):
-    """Build a firmware image from a generated directory with arm-none-eabi-gcc."""
-    from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
+def build(generated_dir, board, out_dir, force, opt, defines):
+    """Build a firmware image from a generated directory with arm-none-eabi-gcc.
 
-    missing = missing_tools(BUILD_TOOLS)
-    if missing:
-        raise MyogenError(f"{', '.join(missing)} not found (apt-get install --no-install-recommends "
-                          "gcc-arm-none-eabi libnewlib-arm-none-eabi cmake)")
+    Every warning in the generated code is an error. A failed build prints
+    its first error and the path of the kept log; nothing in --out changes.
+    """
+    from .firmware import build_firmware, check_define, check_generated_dir, image_files, size_report
+    from .outputs import check_files_output
+
+    check_generated_dir(generated_dir)
     out_dir = out_dir or generated_dir.resolve().parent / "firmware"
-    paths = build_firmware(generated_dir, out_dir, board)
+    check_files_output(out_dir, image_files(board), force, "--out", [("GENERATED_DIR", generated_dir)])
+    defines = [check_define(d, "--define") for d in defines]
+    # build_firmware checks the model's sample rate against the board's, then the tools, before CMake
+    paths = build_firmware(generated_dir, out_dir, board, opt=opt, defines=defines, force=force, option="--out")
     size = size_report(Path(paths["elf"]))
     for kind, p in sorted(paths.items()):
         click.echo(f"{kind}: {p}")

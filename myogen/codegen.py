@@ -8,13 +8,11 @@ gives byte-identical files.
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import jinja2
 
+from .outputs import StagedDir
 from .quantize import FixedModel
 from .resources import data_dir
 
@@ -33,6 +31,42 @@ def _c_int32(value: int) -> str:
     return f"({value})" if value < 0 else str(value)
 
 
+def c_string(text: str) -> str:
+    """``text`` as a C string literal (quotes included) that is the same bytes (UTF-8).
+
+    Printable ASCII stays as it is except ``\\`` and ``"``; ``?`` is escaped so no
+    trigraph (``??/``) can form; every other byte becomes a three-digit octal
+    escape (octal, not hex: a hex escape would swallow a following digit).
+    """
+    out = []
+    for byte in str(text).encode("utf-8"):
+        ch = chr(byte)
+        if byte == 0:
+            raise ValueError(f"a C string cannot hold a NUL character: {text!r}")
+        if ch in '\\"?':
+            out.append("\\" + ch)
+        elif 0x20 <= byte <= 0x7E:
+            out.append(ch)
+        else:
+            out.append(f"\\{byte:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def c_comment(text: str) -> str:
+    """``text`` made safe inside ``/* ... */``: one line of printable ASCII with
+    no comment delimiter, no trigraph and no backslash (which could splice lines)."""
+    safe = "".join(ch if " " <= ch <= "~" and ch != "\\" else "_" for ch in str(text))
+    while "??" in safe:
+        safe = safe.replace("??", "? ?")
+    safe = safe.replace("*/", "* /").replace("/*", "/ *")
+    # a leading or trailing * or / could pair with the template's own delimiter
+    if safe[:1] in ("*", "/"):
+        safe = " " + safe
+    if safe[-1:] in ("*", "/"):
+        safe = safe + " "
+    return safe
+
+
 def _environment() -> jinja2.Environment:
     env = jinja2.Environment(
         loader=jinja2.FileSystemLoader(str(data_dir("templates"))),
@@ -41,6 +75,9 @@ def _environment() -> jinja2.Environment:
         autoescape=False,
     )
     env.globals["c_int32"] = _c_int32
+    # every name or other model-file text reaches the C only through these two
+    env.filters["c_string"] = c_string
+    env.filters["c_comment"] = c_comment
     return env
 
 
@@ -52,24 +89,11 @@ def render(model: FixedModel) -> dict[str, str]:
     return files
 
 
-def write_generated(model: FixedModel, out_dir: str | Path) -> Path:
-    """Write the generated directory atomically (replacing ``out_dir`` if it exists)."""
-    out_dir = Path(out_dir)
+def write_generated(model: FixedModel, out_dir: str | Path, *, force: bool = True,
+                    option: str = "generated directory", inputs=()) -> Path:
+    """Write the generated directory atomically (see :mod:`myogen.outputs` for when it may replace one)."""
     files = render(model)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".generated-", dir=out_dir.parent))
-    try:
+    with StagedDir(out_dir, force, option, inputs) as staging:
         for name, text in files.items():
-            (tmp / name).write_text(text)
-        if out_dir.exists():
-            old = out_dir.with_name(out_dir.name + ".old")
-            shutil.rmtree(old, ignore_errors=True)
-            os.replace(out_dir, old)
-            os.replace(tmp, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+            staging.write_text(name, text)
+    return Path(out_dir)

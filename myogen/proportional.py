@@ -10,11 +10,18 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import DataError, ParameterError
+from .fields import Fields
+
+
+#: Bounds on a stored gate (raw envelope units; an int8 envelope is at most ~150).
+MAGNITUDE_LIMIT = 1e4
+GAIN_LIMIT = 1e6
 
 
 def magnitude(envelope: np.ndarray) -> np.ndarray:
@@ -103,18 +110,45 @@ class RestGate:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RestGate":
-        return cls(
-            gain=float(d["gain"]),
-            offset_divisor=float(d["offset_divisor"]),
-            rest_index=None if d["rest_index"] is None else int(d["rest_index"]),
-            rest_magnitude=float(d["rest_magnitude"]),
-            gesture_magnitude=tuple(float(v) for v in d["gesture_magnitude"]),
+    def from_dict(cls, d: dict, where: str = "model", n_gestures: int | None = None,
+                  prefix: str = "gate") -> "RestGate":
+        """Read the gate written by :meth:`to_dict`, checking every field (DataError naming it)."""
+        f = Fields(d, where, prefix)
+        magnitudes = f.array("gesture_magnitude", min_len=1, length=n_gestures)
+        rest_index = f.get("rest_index")
+        gate = cls(
+            gain=f.number("gain", lo=0.0, hi=GAIN_LIMIT),
+            offset_divisor=f.number("offset_divisor", above=0.0, hi=GAIN_LIMIT),
+            rest_index=None if rest_index is None else f.integer("rest_index", 0, len(magnitudes) - 1),
+            rest_magnitude=f.number("rest_magnitude", lo=0.0, hi=MAGNITUDE_LIMIT),
+            gesture_magnitude=tuple(
+                f.number("gesture_magnitude", lo=-MAGNITUDE_LIMIT, hi=MAGNITUDE_LIMIT, value=v, what=f"[{i}]")
+                for i, v in enumerate(magnitudes)),
         )
+        if not math.isfinite(gate.offset):
+            raise f.error("offset_divisor", f"{gate.offset_divisor:g} makes the scale offset "
+                                            "(threshold / offset_divisor) infinite")
+        # threshold and offset are derived: an edited copy would be silently ignored, so refuse it
+        for key, value in (("threshold", gate.threshold), ("offset", gate.offset)):
+            if f.has(key):
+                stored = f.number(key)
+                if not math.isclose(stored, value, rel_tol=1e-9, abs_tol=1e-12):
+                    raise f.error(key, f"is {stored:g}, but gain, rest_magnitude and offset_divisor give "
+                                       f"{value:g} (edited by hand?)")
+        return gate
+
+#: Sane ranges of the gate's options (the quantiser proves the constants fit
+#: for any value in them). A threshold of 1000 x the rest magnitude is already
+#: beyond any contraction; an offset divisor below 0.01 puts the start of the
+#: scale a hundred thresholds up, above 1e6 it is 0 to a millionth.
+GAIN_RANGE = (0.0, 1000.0)
+OFFSET_DIVISOR_RANGE = (0.01, 1e6)
 
 
 def check_gate_parameters(gain: float, offset_divisor: float) -> None:
-    if not (np.isfinite(gain) and gain >= 0):
-        raise ParameterError(f"--gain must be a non-negative number, got {gain}")
-    if not (np.isfinite(offset_divisor) and offset_divisor > 0):
-        raise ParameterError(f"--offset-divisor must be a positive number, got {offset_divisor}")
+    lo, hi = GAIN_RANGE
+    if not (np.isfinite(gain) and lo <= gain <= hi):
+        raise ParameterError(f"--gain must be a number from {lo:g} to {hi:g} (0 disables the rest gate), got {gain!r}")
+    lo, hi = OFFSET_DIVISOR_RANGE
+    if not (np.isfinite(offset_divisor) and lo <= offset_divisor <= hi):
+        raise ParameterError(f"--offset-divisor must be a number from {lo:g} to {hi:g}, got {offset_divisor!r}")

@@ -14,13 +14,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import DataError, ParameterError
+from .gestures import check_names
+from .limits import MAX_FRAMES, MAX_SAMPLE_RATE_HZ, MIN_SAMPLE_RATE_HZ
 
 MYO_CHANNELS = 8
 MYO_SAMPLE_RATE = 200.0
 INT8_MIN, INT8_MAX = -128, 127
-# What an importer reads at most; beyond it the input is refused before it is allocated.
-MAX_FRAMES = 20_000_000  # ~28 hours at 200 Hz, ~0.8 GB in memory
-MIN_SAMPLE_RATE, MAX_SAMPLE_RATE = 1.0, 100_000.0  # Hz a recording may declare
 
 
 def check_sample_rate(rate: float, where: str) -> float:
@@ -29,10 +28,10 @@ def check_sample_rate(rate: float, where: str) -> float:
         value = float(rate)
     except (TypeError, ValueError, OverflowError):
         value = float("nan")
-    if not (MIN_SAMPLE_RATE <= value <= MAX_SAMPLE_RATE):
+    if not (MIN_SAMPLE_RATE_HZ <= value <= MAX_SAMPLE_RATE_HZ):
         raise DataError(
             f"{where}: sample rate {rate} Hz is not a plausible sample rate "
-            f"({MIN_SAMPLE_RATE:g}..{MAX_SAMPLE_RATE:g} Hz; the Myo records at {MYO_SAMPLE_RATE:g} Hz)"
+            f"({MIN_SAMPLE_RATE_HZ:g}..{MAX_SAMPLE_RATE_HZ:g} Hz; the Myo records at {MYO_SAMPLE_RATE:g} Hz)"
         )
     return value
 
@@ -69,6 +68,8 @@ class Recording:
         if emg.ndim != 2:
             raise DataError(f"EMG must be a 2-D array (frames x channels), got shape {emg.shape}")
         n = emg.shape[0]
+        # the names reach the generated C: one rule, no duplicates (importers check first, naming the line)
+        check_names(self.gestures, f"recording {self.sources[0]}" if self.sources else "recording")
         for name in ("labels", "repetitions", "segments"):
             arr = np.asarray(getattr(self, name))
             if arr.shape != (n,):
@@ -243,11 +244,17 @@ def settle_mask(rec: Recording, seconds: float) -> np.ndarray:
 
 
 def check_repetitions(rec: Recording, minimum: int = 2) -> None:
-    """Every gesture needs at least ``minimum`` repetitions for block-wise CV."""
+    """Every gesture was recorded in at least ``minimum`` repetitions (any numbers, gaps allowed).
+
+    A data-quality check, not a training requirement: cross-validation skips
+    the folds it cannot score (:func:`myogen.pipeline.plan_folds`) and
+    ``train --no-cv`` works on one repetition.
+    """
     for gi, g in enumerate(rec.gestures):
         reps = np.unique(rec.repetitions[rec.labels == gi])
         if len(reps) < minimum:
+            found = f" ({', '.join(str(r) for r in reps.tolist())})" if len(reps) else ""
             raise DataError(
-                f"gesture {g!r} has {len(reps)} repetition(s); leave-one-repetition-out "
-                f"cross-validation needs at least {minimum}"
+                f"gesture {g!r} was recorded in {len(reps)} repetition(s){found}; "
+                f"leave-one-repetition-out cross-validation needs at least {minimum}"
             )

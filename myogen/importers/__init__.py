@@ -17,7 +17,7 @@ import re
 from pathlib import Path
 
 from ..errors import DataError, MyogenError, ParameterError
-from ..gestures import canonical_name
+from ..gestures import canonical_name, check_names
 from ..recording import Recording, concatenate
 from ..resources import package_file
 
@@ -25,10 +25,6 @@ from ..resources import package_file
 class MyogenWarning(UserWarning):
     """Something in the input was odd but usable (e.g. a few skipped lines)."""
 
-
-# Text files beyond these sizes are refused before they are read (see docs/data-formats.md).
-MAX_TEXT_BYTES = 2 << 30  # 2 GiB
-MAX_LINE_BYTES = 64 << 10  # a data line is ~40 bytes; a 64 KiB "line" is not a recording
 
 FORMATS = ("myo-readings", "cote-allard", "libemg", "csv", "npz")
 
@@ -50,8 +46,6 @@ _FILE_SUFFIXES = {".csv": "csv", ".npz": "npz"}
 
 __all__ = [
     "FORMATS",
-    "MAX_LINE_BYTES",
-    "MAX_TEXT_BYTES",
     "MyogenWarning",
     "demo_path",
     "detect_format",
@@ -132,8 +126,13 @@ def load(
     path = Path(path)
     if fmt is not None and fmt not in FORMATS:
         raise ParameterError(f"--format: unknown format {fmt!r} (choose from {_formats_text()})")
-    names = None if class_names is None else tuple(canonical_name(n) for n in class_names)
-    wanted = None if select is None else tuple(canonical_name(n) for n in select)
+    names = wanted = None
+    if class_names is not None:
+        names = check_names((canonical_name(n, "--gestures", ParameterError) for n in class_names),
+                            "--gestures", ParameterError)
+    if select is not None:
+        wanted = check_names((canonical_name(n, "--gestures", ParameterError) for n in select),
+                             "--gestures", ParameterError)
     try:
         if fmt is None:
             fmt = detect_format(path)
@@ -146,15 +145,6 @@ def load(
     if channels is not None:
         rec.require_channels(channels, str(path))
     return rec
-
-
-def file_gesture(name: str, where: str) -> str:
-    """The canonical name of a gesture named in a file; a name that is no gesture name is
-    a DataError naming ``where`` (the file and line)."""
-    try:
-        return canonical_name(name)
-    except MyogenError as exc:
-        raise DataError(f"{where}: {exc}") from None
 
 
 def is_selected(name: str, select: tuple[str, ...] | None) -> bool:

@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import INT8_MAX, INT8_MIN, MAX_FRAMES
-from . import MAX_LINE_BYTES, MAX_TEXT_BYTES, MyogenWarning
+from ..limits import MAX_FRAMES, MAX_LINE_BYTES, MAX_TEXT_BYTES
+from ..recording import INT8_MAX, INT8_MIN
+from . import MyogenWarning
 
 DOCS = "docs/data-formats.md"
 

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import INT8_MAX, INT8_MIN, MAX_FRAMES, MYO_CHANNELS, Recording
+from ..limits import MAX_FRAMES
+from ..recording import INT8_MAX, INT8_MIN, MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
 
 LABELS = (

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from . import file_gesture, is_selected
-from ..gestures import canonical_name
+from ..gestures import canonical_name, gesture_key
 from ..recording import MYO_SAMPLE_RATE, Recording, check_sample_rate
+from . import is_selected
 from ._files import make_recording
 from ._text import Table, check_int8, open_text, read_head_line, read_table
 
@@ -75,9 +75,11 @@ def _read_header(fh, path: Path, channels: int | None) -> tuple[float, int, int]
 
 
 def _gesture_names(table: Table, class_names: tuple[str, ...] | None, select: tuple[str, ...] | None) -> list[str | None]:
-    """Gesture name of each label token (None: not selected), checked."""
-    names: list[str | None] = []
-    for token, line in zip(table.token_text, table.token_line):
+    """Gesture name of each label token (None: not selected), checked in the order of the lines."""
+    names: list[str | None] = [None] * len(table.token_text)
+    spelled: dict[str, tuple[object, int]] = {}  # gesture -> (how the file writes it, first line)
+    for t in sorted(range(len(names)), key=lambda i: table.token_line[i]):
+        token, line = table.token_text[t], table.token_line[t]
         where = f"{table.path}, line {line}"
         if _NUMBER.match(token):
             cls = int(token)
@@ -88,19 +90,26 @@ def _gesture_names(table: Table, class_names: tuple[str, ...] | None, select: tu
                 )
             if not 0 <= cls < len(class_names):
                 if select is not None:  # a class --gestures does not name was not asked for
-                    names.append(None)
                     continue
                 raise DataError(
                     f"{where}: label {token} has no name: --gestures lists {len(class_names)} "
                     f"name(s) ({', '.join(class_names)}), in class-index order from 0"
                 )
-            name = canonical_name(class_names[cls])
+            name, spelling = canonical_name(class_names[cls], "--gestures"), cls
         else:
-            if select is not None and not is_selected(token, select):
-                names.append(None)
+            if not is_selected(token, select):
                 continue
-            name = file_gesture(token, where)
-        names.append(name if select is None or name in select else None)
+            name, spelling = canonical_name(token, where), gesture_key(token)
+        if select is not None and name not in select:
+            continue
+        # two spellings of one gesture (rest and neutral) would silently merge two classes
+        if name in spelled and spelled[name][0] != spelling:
+            raise DataError(
+                f"{where}: label {token!r} means gesture {name!r}, which line {spelled[name][1]} "
+                f"writes as {spelled[name][0]!r}; write one name per gesture"
+            )
+        spelled.setdefault(name, (spelling, line))
+        names[t] = name
     return names
 
 

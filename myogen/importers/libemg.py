@@ -19,7 +19,7 @@ from ..errors import DataError
 from ..gestures import canonical_name
 from ..recording import MAX_FRAMES, MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
-from . import file_gesture, is_selected
+from . import is_selected
 from ._text import check_int8, read_table
 
 _FILE = re.compile(r"R_(\d+)_C_(\d+)\.csv\Z")
@@ -39,11 +39,31 @@ def read_metadata(folder: Path) -> dict[str, str]:
     names = {}
     for key, value in data.items():
         if isinstance(value, dict) and "class_name" in value:
-            name = str(value["class_name"])
-            if not name.strip():
-                raise DataError(f"{meta}: empty class_name for {key!r}")
+            name = value["class_name"]
+            if not isinstance(name, str):
+                raise DataError(f"{meta}: class_name for {key!r} must be a string, got {name!r}")
             names[key.replace("\\", "/").rsplit("/", 1)[-1]] = name
     return names
+
+
+def _check_one_name_per_class(folder: Path, files: list[tuple[int, int, Path]], names: list[str]) -> None:
+    """Each class number has one name and each name one class: otherwise two
+    classes would silently merge (or one split) by name."""
+    by_class: dict[int, tuple[str, Path]] = {}
+    by_name: dict[str, tuple[int, Path]] = {}
+    for (_, cls, file), name in zip(files, names):
+        seen_name, seen_file = by_class.setdefault(cls, (name, file))
+        if seen_name != name:
+            raise DataError(
+                f"{folder / 'metadata.json'}: class {cls} is {seen_name!r} for {seen_file.name} "
+                f"but {name!r} for {file.name}; a class needs one name"
+            )
+        seen_cls, seen_file = by_name.setdefault(name, (cls, file))
+        if seen_cls != cls:
+            raise DataError(
+                f"{folder / 'metadata.json'}: classes {seen_cls} ({seen_file.name}) and {cls} ({file.name}) "
+                f"are both gesture {name!r}; give every class its own gesture name"
+            )
 
 
 def load(
@@ -68,7 +88,7 @@ def load(
         if file.name in meta:
             if not is_selected(meta[file.name], select):
                 return None
-            return file_gesture(meta[file.name], f"{path / 'metadata.json'} (entry for {file.name})")
+            return canonical_name(meta[file.name], f"{path / 'metadata.json'}, class_name for {file.name}")
         if select is not None and (class_names is None or cls >= len(class_names)):
             return None  # a class no name is given for was not asked for
         if class_names is None:
@@ -82,12 +102,13 @@ def load(
                 f"{file}: class {cls} has no name: --gestures lists {len(class_names)} "
                 f"name(s) ({', '.join(class_names)}), in class-index order from 0"
             )
-        name = canonical_name(class_names[cls])
+        name = canonical_name(class_names[cls], "--gestures")
         return name if is_selected(name, select) else None
 
     named = [(f, name_of(f[1], f[2])) for f in files]
     files = [f for f, name in named if name is not None]
     names = [name for _, name in named if name is not None]
+    _check_one_name_per_class(path, files, names)  # the selected classes: the others are not used
     gestures: list[str] = []
     for (_, cls, _), name in sorted(zip(files, names), key=lambda t: t[0][1]):
         if name not in gestures:

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import MAX_FRAMES, MYO_CHANNELS, Recording
+from ..limits import MAX_FRAMES
+from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
 from ._text import check_int8, read_table
 

@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from ..recording import INT8_MAX, INT8_MIN, MAX_FRAMES, Recording, check_sample_rate
+from ..gestures import canonical_name, check_names
+from ..limits import MAX_FRAMES
+from ..recording import INT8_MAX, INT8_MIN, Recording, check_sample_rate
 from . import is_selected
 from ._files import make_recording
 
@@ -176,9 +178,10 @@ def load(
         raise DataError(f"{path}: label {int(bad)} does not index the {len(names)} gesture name(s)")
     for name, arr in (("repetitions", repetitions), ("segments", segments)):
         if arr.size and (arr.min() < 0 or arr.max() > I32.max):
-            raise DataError(f"{path}: {name} must be integers from 0 to {I32.max}, found {int(arr.min() if arr.min() < 0 else arr.max())}")
+            bad = arr.min() if arr.min() < 0 else arr.max()
+            raise DataError(f"{path}: {name} must be integers from 0 to {I32.max}, found {int(bad)}")
     labels = labels.astype(np.int64)
-    if select is not None:
+    if select is not None:  # only the selected gestures' frames and names are kept, and checked
         wanted = [i for i, g in enumerate(names) if is_selected(g, select)]
         remap = np.full(len(names), -1, dtype=np.int64)
         remap[wanted] = np.arange(len(wanted))
@@ -186,6 +189,8 @@ def load(
         keep = new >= 0
         emg, labels, repetitions, segments = emg[keep], new[keep], repetitions[keep], segments[keep]
         names = [names[i] for i in wanted]
+    where = f"{path}: gestures"
+    names = check_names((canonical_name(g, where) for g in names), where)
     return make_recording(
         path,
         emg=emg.astype(np.int16),
@@ -193,6 +198,6 @@ def load(
         repetitions=repetitions.astype(np.int64),
         segments=segments.astype(np.int64),
         sample_rate=rate,
-        gestures=tuple(names),
+        gestures=names,
         sources=tuple(str(s) for s in sources.reshape(-1).tolist()),
     )
