@@ -150,7 +150,7 @@ def concatenate(recordings: list[Recording]) -> Recording:
         raise DataError(f"sources recorded at different sample rates cannot be combined: {listed}")
     channels = {r.n_channels for r in recordings}
     if len(channels) != 1:
-        listed = "; ".join(f"{_named(r)} with {r.n_channels}" for r in recordings)
+        listed = "; ".join(f"{_named(r)} with {r.n_channels} channel(s)" for r in recordings)
         raise DataError(f"sources with different channel counts cannot be combined: {listed}")
     total = sum(r.n_frames for r in recordings)
     if total > MAX_FRAMES:

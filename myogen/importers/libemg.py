@@ -17,7 +17,8 @@ import numpy as np
 
 from ..errors import DataError
 from ..gestures import canonical_name
-from ..recording import MAX_FRAMES, MYO_CHANNELS, Recording
+from ..limits import MAX_FRAMES
+from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
 from . import is_selected
 from ._text import check_int8, read_table
