@@ -8,6 +8,7 @@ and the problem, no traceback, nothing on disk changed; see ``badinput.py``).
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import zipfile
 from pathlib import Path
@@ -301,3 +302,26 @@ def test_unselected_broken_file_does_not_stop_training(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert "myogen: warning" not in result.output
     assert (out / "model.json").is_file()
+
+
+def test_real_session_with_a_mislabelled_unselected_file(tmp_path: Path, shared_datasets: Path) -> None:
+    """A real myo-readings session whose supination file carries radial deviation's label:
+    refused as a whole (naming the file and line), trained when --gestures leaves supination out."""
+    import shutil
+
+    real = shared_datasets / "myo-readings-subset" / "_readings_right_hand" / "12345-1"
+    if not real.is_dir():
+        pytest.skip(f"{real} not present in the shared datasets")
+    session = tmp_path / "12345-1"
+    shutil.copytree(real, session)
+    text = (session / "6.txt").read_text()
+    (session / "6.txt").write_text("\n".join(line[: line.rfind(",")] + ",3" if line.endswith(",6") else line
+                                             for line in text.splitlines()) + "\n")
+    out = tmp_path / "model"
+    before = _state(tmp_path)
+    refused = run_cli("train", session, "--out", out, "--no-cv", "--no-firmware", "--quiet")
+    assert_refused(refused, "6.txt", "label 3 does not belong", before=before, after=_state(tmp_path))
+    result = run_cli("train", session, "--out", out, "--no-cv", "--no-firmware", "--quiet",
+                     "--gestures", "rest,flexion,extension,fist")
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "model.json").read_text())["gestures"] == ["rest", "flexion", "extension", "fist"]
