@@ -157,8 +157,11 @@ def csv_beyond_size_limit(d):
     return [_sparse(d / "huge.csv", (2 << 30) + 1)], [], ["huge.csv", "2147483649 bytes", "2 gib"]
 
 
-def csv_nul_bytes(d):
-    return [_sparse(d / "zeros.csv", 1 << 20)], [], ["zeros.csv", "line 1", "longer than 64 kib"]
+def myo_sparse_2gib_text(d):
+    folder = d / "session"
+    folder.mkdir()
+    _sparse(folder / "1.txt", 2 << 30)  # 2 GiB of NULs without a newline: read before as one 2 GiB line
+    return [folder], [], ["1.txt", "line 1", "longer than 64 kib"]
 
 
 def libemg_seven_channels(d):
@@ -254,17 +257,26 @@ def source_name_too_long(d):
     return [d / ("a" * 300 + ".csv")], [], ["aaaa", "cannot read", "file name too long"]
 
 
+# Each of these was mishandled before issue 6: a traceback, a saturated or clipped value,
+# an error without the file, or a read that needs memory far beyond the file's content.
 CASES = [
-    csv_value_300, csv_value_beyond_int64, csv_seven_channels, csv_repetition_huge, csv_rate_zero,
-    csv_rate_absurd, csv_rates_differ, csv_too_many_bad_lines, csv_line_without_end, csv_beyond_size_limit,
-    csv_nul_bytes, libemg_seven_channels, libemg_value_300, myo_seven_channels, myo_selected_file_mislabelled,
-    dat_truncated, dat_sparse_2gib, dat_value_300, npz_seven_channels, npz_rate_nan, npz_rate_text,
-    npz_header_claims_a_billion_frames, npz_labels_wrong_length, npz_emg_beyond_int16, npz_random_bytes,
-    source_name_too_long,
+    csv_value_beyond_int64, csv_seven_channels, csv_repetition_huge, csv_rate_zero, csv_rate_absurd,
+    csv_rates_differ, csv_line_without_end, csv_beyond_size_limit, myo_sparse_2gib_text, dat_sparse_2gib,
+    npz_seven_channels, npz_rate_nan, npz_header_claims_a_billion_frames, npz_labels_wrong_length,
+    npz_emg_beyond_int16, source_name_too_long,
+]
+# Refused before issue 6 as well; kept (outside the catalogue) because the reader that refuses them is new.
+STILL_REFUSED = [
+    csv_value_300, csv_too_many_bad_lines, libemg_seven_channels, libemg_value_300, myo_seven_channels,
+    myo_selected_file_mislabelled, dat_truncated, dat_value_300, npz_rate_text, npz_random_bytes,
 ]
 
 
-@pytest.mark.parametrize("make", CASES, ids=[c.__name__.replace("_", "-") for c in CASES])
+def _id(make) -> str:
+    return make.__name__.replace("_", "-")
+
+
+@pytest.mark.parametrize("make", CASES + STILL_REFUSED, ids=[_id(c) for c in CASES + STILL_REFUSED])
 def test_importer_refuses(tmp_path: Path, make) -> None:
     data = tmp_path / "data"
     data.mkdir()
@@ -276,7 +288,7 @@ def test_importer_refuses(tmp_path: Path, make) -> None:
 
 
 def test_importer_warns_about_a_few_bad_lines(tmp_path: Path) -> None:
-    """Documented warning (id csv-few-bad-lines): two malformed lines are skipped and counted."""
+    """The documented warning (as before issue 6, through the new reader): two malformed lines are skipped."""
     rows = _csv_rows()
     rows[10] = "1,2,3,4,5,6,7,8,rest"
     rows[500] = "1,2,3,x,5,6,7,8,fist,0"
