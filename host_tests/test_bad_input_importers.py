@@ -183,6 +183,27 @@ def libemg_value_300(d):
     return [folder], ["--gestures", "rest,fist"], ["r_1_c_1.csv", "line 10", "value 300", "channel 7"]
 
 
+def _libemg_trial(d: Path) -> Path:
+    folder = d / "trial"
+    folder.mkdir()
+    for cls in range(2):
+        for rep in range(2):
+            (folder / f"R_{rep}_C_{cls}.csv").write_text("1,2,3,4,5,6,7,8\n" * 50)
+    return folder
+
+
+def libemg_metadata_nested_deeply(d):
+    folder = _libemg_trial(d)
+    (folder / "metadata.json").write_text("[" * 100_000)  # a RecursionError in json before
+    return [folder], [], ["metadata.json", "nested too deeply"]
+
+
+def libemg_metadata_huge(d):
+    folder = _libemg_trial(d)
+    _sparse(folder / "metadata.json", 1 << 30)
+    return [folder], [], ["metadata.json", "1073741824 bytes", "16 mib"]
+
+
 def myo_seven_channels(d):
     folder = d / "session"
     folder.mkdir()
@@ -263,7 +284,7 @@ CASES = [
     csv_value_beyond_int64, csv_seven_channels, csv_repetition_huge, csv_rate_zero, csv_rate_absurd,
     csv_rates_differ, csv_line_without_end, csv_beyond_size_limit, myo_sparse_2gib_text, dat_sparse_2gib,
     npz_seven_channels, npz_rate_nan, npz_header_claims_a_billion_frames, npz_labels_wrong_length,
-    npz_emg_beyond_int16, source_name_too_long,
+    npz_emg_beyond_int16, source_name_too_long, libemg_metadata_nested_deeply, libemg_metadata_huge,
 ]
 # Refused before issue 6 as well; kept (outside the catalogue) because the reader that refuses them is new.
 STILL_REFUSED = [

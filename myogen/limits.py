@@ -25,4 +25,5 @@ MAX_RIDGE_ALPHA = 1e12
 MAX_FRAMES = 20_000_000  # frames of one source, and of all sources together: ~28 h at 200 Hz, ~0.8 GB in memory
 MAX_TEXT_BYTES = 2 << 30  # a .csv or .txt recording beyond 2 GiB is refused before it is read
 MAX_LINE_BYTES = 64 << 10  # a data line is ~40 bytes; a 64 KiB "line" is not a recording
+MAX_METADATA_BYTES = 16 << 20  # LibEMG's metadata.json: a few KiB per trial
 MIN_SAMPLE_RATE_HZ, MAX_SAMPLE_RATE_HZ = 1.0, 100_000.0  # the rate a recording (CSV comment, .npz) may declare

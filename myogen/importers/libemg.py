@@ -17,7 +17,7 @@ import numpy as np
 
 from ..errors import DataError
 from ..gestures import canonical_name
-from ..limits import MAX_FRAMES
+from ..limits import MAX_FRAMES, MAX_METADATA_BYTES
 from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
 from . import is_selected
@@ -32,9 +32,14 @@ def read_metadata(folder: Path) -> dict[str, str]:
     if not meta.is_file():
         return {}
     try:
+        size = meta.stat().st_size
+        if size > MAX_METADATA_BYTES:
+            raise DataError(f"{meta}: {size} bytes is more than the {MAX_METADATA_BYTES >> 20} MiB LibEMG metadata may have")
         data = json.loads(meta.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise DataError(f"{meta}: cannot read LibEMG metadata ({exc})") from exc
+    except RecursionError:  # nesting deeper than Python's parser goes: not LibEMG's flat object
+        raise DataError(f"{meta}: cannot read LibEMG metadata (nested too deeply)") from None
     if not isinstance(data, dict):
         raise DataError(f"{meta}: LibEMG metadata should be a JSON object")
     names = {}
