@@ -117,23 +117,23 @@ def test_subnormal_and_zero_prototype_values_are_numbers_like_any_other(trained)
 class _FixedModelWithNewFields(FixedModel):
     """What another change may add to FixedModel: the reader checks new fields by their declared types."""
 
-    sample_rate_hz: int = 200
+    frame_budget: int = 200
     taps: tuple[int, ...] = ()
     label: str = ""
 
 
 @pytest.mark.parametrize("field,value,words", [
-    ("sample_rate_hz", 2**40, "integer in -2147483648..2147483647"),
-    ("sample_rate_hz", True, "boolean"),
+    ("frame_budget", 2**40, "integer in -2147483648..2147483647"),
+    ("frame_budget", True, "boolean"),
     ("taps", [1, 2, "3"], "taps[2]"),
     ("taps", 7, "array"),
     ("label", 5, "string"),
 ])
 def test_new_fields_are_checked_by_their_declared_types(trained, field, value, words):
     doc = json.loads(quantize(trained).to_json())
-    accepted = _FixedModelWithNewFields.from_dict({**doc, "sample_rate_hz": 1000, "taps": [1, -2]})
-    assert (accepted.sample_rate_hz, accepted.taps) == (1000, (1, -2))
-    assert _FixedModelWithNewFields.from_dict(doc).sample_rate_hz == 200  # absent: its default
+    accepted = _FixedModelWithNewFields.from_dict({**doc, "frame_budget": 1000, "taps": [1, -2]})
+    assert (accepted.frame_budget, accepted.taps) == (1000, (1, -2))
+    assert _FixedModelWithNewFields.from_dict(doc).frame_budget == 200  # absent: its default
     with pytest.raises(DataError, match=re.escape(words)):
         _FixedModelWithNewFields.from_dict({**doc, field: value}, where="fixed_model.json")
     with pytest.raises(DataError, match="not a field"):
