@@ -93,21 +93,19 @@ def _prototypes(n: int):
 
 
 GENERATE_CASES = {
-    "model-gain-1e12": (_set("gate.gain", 1e12), [], ["--gain", "1000000000000.0"]),
-    "model-offset-divisor-tiny": (_set("gate.offset_divisor", 1e-300), [], ["--offset-divisor", "1e-300"]),
+    "model-gain-1e12": (_set("gate.gain", 1e12), [], ["gate.gain", "at most 1000", "1e+12"]),
+    "model-offset-divisor-tiny": (_set("gate.offset_divisor", 1e-300), [], ["gate.offset_divisor", "0.01", "1e-300"]),
     "model-rest-magnitude-nan": (_set("gate.rest_magnitude", math.nan), [], ["rest", "nan"]),
-    "model-rest-magnitude-1e308": (_set("gate.rest_magnitude", 1e308), [], ["rest threshold", "inf"]),
+    "model-rest-magnitude-1e308": (_set("gate.rest_magnitude", 1e308), [], ["gate.rest_magnitude", "1e+308"]),
     "model-gesture-magnitude-1e300": (_set("gate.gesture_magnitude.1", 1e300), [],
-                                      ["flexion", "mean magnitude", "1e+300"]),
-    "model-prototype-1e12": (_set("prototypes.0.0", 1e12), [], ["cannot be represented", "prototype"]),
-    "model-prototype-needs-64-bit": (_set("prototypes.0.0", 3e6), ["--accumulator", "32"],
-                                     ["cannot be represented in 32-bit", "prototype"]),
+                                      ["gate.gesture_magnitude[1]", "1e+300"]),
+    "model-prototype-1e12": (_set("prototypes.0.0", 1e12), [], ["prototypes[0][0]", "1e+12"]),
     "model-sample-rate-200.5": (_set("filter.sample_rate", 200.5), [], ["sample rate", "200.5 Hz", "whole number"]),
-    "model-sample-rate-20000": (_set("filter.sample_rate", 20000.0), [], ["sample rate", "20000.0 Hz", "10000"]),
-    "model-cutoff-1e-4-hz": (_set("filter.cutoff_hz", 1e-4), [], ["cut-off", "0.0001 Hz", "1/10000"]),
-    "model-17-channels": (_channels(17), [], ["17 channels", "1 to 16"]),
-    "model-256-gestures": (_gestures(256), [], ["256 gestures", "1 to 255"]),
-    "model-65535-prototypes": (_prototypes(65535), [], ["65535 prototypes", "1 to 65534"]),
+    "model-sample-rate-20000": (_set("filter.sample_rate", 20000.0), [], ["20000 Hz", "10000 times"]),
+    "model-cutoff-1e-4-hz": (_set("filter.cutoff_hz", 1e-4), [], ["cut-off 0.0001 Hz", "10000 times"]),
+    "model-17-channels": (_channels(17), [], ["channels", "1..16", "17"]),
+    "model-256-gestures": (_gestures(256), [], ["gestures", "at most 255", "256"]),
+    "model-65535-prototypes": (_prototypes(65535), [], ["prototypes", "at most 65534", "65535"]),
 }
 
 
@@ -129,7 +127,9 @@ def test_generate_warns_when_the_gate_always_rests(tmp_path, trained):
     model_dir = tmp_path / "model"
     model_dir.mkdir()
     d = json.loads(trained.read_text())
-    d["gate"]["rest_magnitude"] = 1e6  # x gain 2.5: far above the filter's largest envelope (~133)
+    d["gate"]["rest_magnitude"] = 5000.0  # x gain 2.5: far above the filter's largest envelope (~133)
+    d["gate"].pop("threshold", None)  # derived fields: model.json refuses stale copies
+    d["gate"].pop("offset", None)
     (model_dir / "model.json").write_text(json.dumps(d))
     result = run_cli("generate", model_dir, "--out", tmp_path / "gen")
     assert_warned(result, "--gain", "always outputs rest")

@@ -30,10 +30,10 @@ from .errors import ParameterError
 #: 128 << 23 = 2**30, leaving one bit of headroom for the filter's overshoot.
 INPUT_SHIFT = 23
 RAW_PER_Q31 = float(1 << INPUT_SHIFT)
-#: Largest sample rate / cut-off ratio the Q31 biquad represents faithfully (1 Hz at
-#: 2 kHz): beyond it the rounded coefficients (b0 below ~2000 LSB) move the filter's
-#: gain by more than the quantiser's envelope margin.
-MAX_RATE_PER_CUTOFF = 2000.0
+#: Largest sample rate / cut-off ratio accepted (1 Hz at 10 kHz): up to it the Q31
+#: coefficients keep the filter stable with b0 well above one LSB, and the quantiser's
+#: envelope bound covers the rounded coefficients as well as the float design.
+MAX_RATE_PER_CUTOFF = 10000.0
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,9 @@ INT_RANGES = {
     "input_shift": (INPUT_SHIFT, INPUT_SHIFT),
     "envelope_min": (INT32[0] + 1, INT32[1] - 1),  # the header asserts strict bounds
     "envelope_max": (INT32[0] + 1, INT32[1] - 1),
-    "gate_sum": (0, INT64[1]),  # INT64_C, compared with the int64 sum of the envelopes
+    "gate_sum": INT64,  # INT64_C, compared with the int64 sum of the envelopes
+    "sample_rate_hz": (1, 10000),  # the header asserts it
+    "magnitude_shift": (0, 4),  # log2 of at most 16 channels
     "rest_index": (-1, 254),
     "feature_shift": (0, 31),  # a shift of an int32 envelope
     "norm_bits": (0, 30),
@@ -164,11 +166,23 @@ def check_fixed_model(m, f: Fields) -> None:
         raise f.error("gate_enabled", "is true but there is no rest gesture (rest_index -1)")
     if not m.gate_enabled and m.gate_sum != 0:
         raise f.error("gate_sum", f"is {m.gate_sum} but the gate is disabled")
+    sum_lo, sum_hi = m.channels * m.envelope_min, m.channels * m.envelope_max + 1
+    if m.gate_enabled and not sum_lo <= m.gate_sum <= sum_hi:
+        raise f.error("gate_sum", f"is {m.gate_sum}, outside the envelope sum's range [{sum_lo}, {sum_hi}] "
+                                  "that the quantiser saturates it into")
+    power_of_two = m.channels & (m.channels - 1) == 0
+    expected_shift = m.channels.bit_length() - 1 if power_of_two else None
+    if m.magnitude_shift != expected_shift:
+        raise f.error("magnitude_shift", f"must be {expected_shift} for {m.channels} channels, "
+                                         f"got {m.magnitude_shift}")
 
     # features and distances
     if m.vmin >= m.vmax or m.vmax - m.vmin > INT16[1]:
         raise f.error("vmax", f"[vmin, vmax] = [{m.vmin}, {m.vmax}] must be a non-empty range of width "
                               f"at most {INT16[1]} (a 16-bit SIMD lane)")
+    if not m.vmin <= m.feature_min <= m.feature_max <= m.vmax:
+        raise f.error("feature_min", f"[feature_min, feature_max] = [{m.feature_min}, {m.feature_max}] must be "
+                                     f"a range inside [vmin, vmax] = [{m.vmin}, {m.vmax}]")
     if m.accumulator_bits not in (32, 64):
         raise f.error("accumulator_bits", f"must be 32 or 64, got {m.accumulator_bits}")
     d = m.max_difference

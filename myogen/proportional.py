@@ -21,7 +21,6 @@ from .fields import Fields
 
 #: Bounds on a stored gate (raw envelope units; an int8 envelope is at most ~150).
 MAGNITUDE_LIMIT = 1e4
-GAIN_LIMIT = 1e6
 
 
 def magnitude(envelope: np.ndarray) -> np.ndarray:
@@ -117,8 +116,8 @@ class RestGate:
         magnitudes = f.array("gesture_magnitude", min_len=1, length=n_gestures)
         rest_index = f.get("rest_index")
         gate = cls(
-            gain=f.number("gain", lo=0.0, hi=GAIN_LIMIT),
-            offset_divisor=f.number("offset_divisor", above=0.0, hi=GAIN_LIMIT),
+            gain=f.number("gain", lo=GAIN_RANGE[0], hi=GAIN_RANGE[1]),
+            offset_divisor=f.number("offset_divisor", lo=OFFSET_DIVISOR_RANGE[0], hi=OFFSET_DIVISOR_RANGE[1]),
             rest_index=None if rest_index is None else f.integer("rest_index", 0, len(magnitudes) - 1),
             rest_magnitude=f.number("rest_magnitude", lo=0.0, hi=MAGNITUDE_LIMIT),
             gesture_magnitude=tuple(

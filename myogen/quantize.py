@@ -49,7 +49,7 @@ from scipy import signal
 
 from . import __version__
 from .biquad_q31 import BiquadQ31
-from .envelope import INPUT_SHIFT, envelope_bounds
+from .envelope import INPUT_SHIFT, MAX_RATE_PER_CUTOFF, envelope_bounds
 from .errors import ParameterError
 from .model import Model
 from .normalization import CLAMP_RANGE
@@ -65,7 +65,6 @@ MAX_GESTURES = 255  # a gesture index is a uint8_t
 MAX_PROTOTYPES = 0xFFFE  # a prototype index is a uint16_t; 0xFFFF means "rest, none searched"
 SAMPLE_RATE_RANGE_HZ = (1, 10000)
 #: Lowest cut-off, as a fraction of the rate (1 Hz at 10 kHz): below it Q31 coefficients lose the DC gain.
-MAX_RATE_PER_CUTOFF = 10000
 SCALE_ONE_Q15 = 32767
 #: Smallest (m_max - m0) the scale reciprocal can represent: 32767 * 2**32 / span < 2**32.
 MIN_SPAN_Q23 = 32768
@@ -319,7 +318,7 @@ def _section(design) -> BiquadQ31:
     if design.sample_rate / design.cutoff_hz > MAX_RATE_PER_CUTOFF:
         raise ParameterError(
             f"envelope filter: a cut-off of {design.cutoff_hz!r} Hz at {design.sample_rate!r} Hz is below "
-            f"1/{MAX_RATE_PER_CUTOFF} of the sample rate; its Q31 coefficients and bound are not reliable"
+            f"1/{MAX_RATE_PER_CUTOFF:g} of the sample rate; its Q31 coefficients and bound are not reliable"
         )
     try:
         return design.q31()
