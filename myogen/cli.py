@@ -263,7 +263,28 @@ def _table(result: dict) -> str:
 
 
 # -- commands ----------------------------------------------------------------
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+class _Commands(click.Group):
+    """The command group; a usage error is one ``myogen: error:`` line (exit 2) like every other user error."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.UsageError as exc:  # a bad or missing option, argument or command
+            where = f" (see '{exc.ctx.command_path} --help')" if exc.ctx is not None else ""
+            click.echo(f"myogen: error: {exc.format_message()}{where}", err=True)
+            sys.exit(exc.exit_code)
+        except click.ClickException as exc:
+            click.echo(f"myogen: error: {exc.format_message()}", err=True)
+            sys.exit(exc.exit_code)
+        except click.exceptions.Abort:
+            click.echo("myogen: error: aborted", err=True)
+            sys.exit(130)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+@click.group(name="myogen", cls=_Commands, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.version_option(__version__, prog_name="myogen")
 def main():
     """myogen: from an EMG calibration recording to verified firmware.
@@ -354,7 +375,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
                f"{fixed.accumulator_bits}-bit distance, bound {fixed.distance_bound})")
     if "skipped" in firmware:
         click.echo(f"firmware: not built: {firmware['skipped']}")
-    for image in (v for k, v in firmware.items() if k != "skipped"):
+    for image in (v for k, v in firmware.items() if k != "skipped" and "elf" in v):
         click.echo(f"firmware: {out_dir / 'firmware' / image['elf']} (flash {image['flash']} B, RAM {image['ram']} B)")
 
 
@@ -383,17 +404,29 @@ def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[
 
 
 def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
-    """Build both images into model_dir/firmware; board -> sizes, or {"skipped": why}."""
+    """Build both images into model_dir/firmware; board -> sizes, or {"skipped": why}.
+
+    A board that samples at another rate than the model was trained at is
+    skipped with a warning (its image would run the filter at the wrong rate):
+    the QEMU image, which replays a recording, is built for any rate.
+    """
     if skip:
         return {"skipped": "skipped with --no-firmware"}
-    from .firmware import BUILD_TOOLS, build_firmware, missing_tools, size_report
+    from .firmware import BUILD_TOOLS, board_frame_rate, build_firmware, missing_tools, model_sample_rate, size_report
 
     missing = missing_tools(BUILD_TOOLS)
     if missing:
         return {"skipped": f"{', '.join(missing)} not found; install with apt-get install "
                            "--no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi cmake"}
     images = {}
+    rate = model_sample_rate(model_dir / "generated")
     for board in ("mk22", "qemu"):
+        board_rate = board_frame_rate(board)
+        if rate is not None and board_rate is not None and rate != board_rate:
+            warnings.warn(f"the {board} image is not built: the recording is at {rate} Hz and the {board} board "
+                          f"samples at {board_rate} Hz (record at {board_rate} Hz to flash this model)")
+            images[board] = {"skipped": f"model at {rate} Hz, board at {board_rate} Hz"}
+            continue
         progress(f"building the {board} image")
         paths = build_firmware(model_dir / "generated", model_dir / "firmware", board)
         size = size_report(Path(paths["elf"]))
