@@ -16,7 +16,7 @@ import importlib
 import re
 from pathlib import Path
 
-from ..errors import DataError, ParameterError
+from ..errors import DataError, MyogenError, ParameterError
 from ..gestures import canonical_name, check_names
 from ..recording import Recording, concatenate
 from ..resources import package_file
@@ -60,11 +60,18 @@ def _formats_text() -> str:
 
 
 def _dir_format(path: Path) -> str | None:
-    names = [p.name for p in path.iterdir() if p.is_file()]
+    names = [p.name for p in _listing(path) if p.is_file()]
     for fmt, pattern in _DIR_PATTERNS:
         if any(pattern.match(n) for n in names):
             return fmt
     return None
+
+
+def _listing(path: Path) -> list[Path]:
+    try:
+        return sorted(path.iterdir())
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read the folder ({exc.strerror or exc})") from exc
 
 
 def detect_format(path: str | Path) -> str:
@@ -81,7 +88,7 @@ def detect_format(path: str | Path) -> str:
         fmt = _dir_format(path)
         if fmt is not None:
             return fmt
-        entries = sorted(path.iterdir())
+        entries = _listing(path)
         if not entries:
             raise DataError(f"{path}: the folder is empty (expected a recording; formats: {_formats_text()})")
         hint = ""
@@ -102,27 +109,65 @@ def detect_format(path: str | Path) -> str:
     return fmt
 
 
-def load(path: str | Path, fmt: str | None = None, class_names: tuple[str, ...] | None = None) -> Recording:
-    """Load one file or folder (format detected when ``fmt`` is None)."""
+def load(
+    path: str | Path,
+    fmt: str | None = None,
+    class_names: tuple[str, ...] | None = None,
+    *,
+    select: tuple[str, ...] | None = None,
+    channels: int | None = None,
+) -> Recording:
+    """Load one file or folder (format detected when ``fmt`` is None).
+
+    ``select`` (gesture names) keeps only those gestures: the files and
+    lines of the others are neither validated nor, where the layout allows,
+    read. ``channels`` is the channel count the data must have.
+    """
     path = Path(path)
-    if fmt is None:
-        fmt = detect_format(path)
-    elif fmt not in FORMATS:
+    if fmt is not None and fmt not in FORMATS:
         raise ParameterError(f"--format: unknown format {fmt!r} (choose from {_formats_text()})")
-    elif not path.exists():
-        raise DataError(f"{path}: no such file or folder")
-    names = None
+    names = wanted = None
     if class_names is not None:
         names = check_names((canonical_name(n, "--gestures", ParameterError) for n in class_names),
                             "--gestures", ParameterError)
-    module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
-    return module.load(path, class_names=names)
+    if select is not None:
+        wanted = check_names((canonical_name(n, "--gestures", ParameterError) for n in select),
+                             "--gestures", ParameterError)
+    try:
+        if fmt is None:
+            fmt = detect_format(path)
+        elif not path.exists():
+            raise DataError(f"{path}: no such file or folder")
+        module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
+        rec = module.load(path, class_names=names, select=wanted, channels=channels)
+    except OSError as exc:  # a path the system refuses (too long, unreadable, vanished)
+        raise DataError(f"{str(path)[:200]}: cannot read ({exc.strerror or exc})") from exc
+    if channels is not None:
+        rec.require_channels(channels, str(path))
+    return rec
+
+
+def is_selected(name: str, select: tuple[str, ...] | None) -> bool:
+    """Whether a gesture named ``name`` in a file is wanted (always, without a selection).
+
+    With a selection, a name that cannot even be read as a gesture name is
+    simply not selected: only what was asked for can fail.
+    """
+    if select is None:
+        return True
+    try:
+        return canonical_name(name) in select
+    except MyogenError:
+        return False
 
 
 def load_sources(
     paths: list[str | Path],
     fmt: str | None = None,
     class_names: tuple[str, ...] | None = None,
+    *,
+    select: tuple[str, ...] | None = None,
+    channels: int | None = None,
 ) -> Recording:
     """Load every path and combine them with :func:`myogen.recording.concatenate`.
 
@@ -133,11 +178,15 @@ def load_sources(
         class_names: gesture names in class-index order, for formats whose
             labels are numbers without names (LibEMG without metadata, CSV
             with numeric labels); the CLI's ``--gestures``.
+        select: keep only these gestures (the CLI's ``--gestures`` too):
+            files and lines of other gestures are not validated.
+        channels: the channel count every path must have (an error names the file).
     """
     paths = list(paths)
     if not paths:
         raise DataError("no recording given")
-    return concatenate([load(p, fmt=fmt, class_names=class_names) for p in paths])
+    recs = [load(p, fmt=fmt, class_names=class_names, select=select, channels=channels) for p in paths]
+    return recs[0] if len(recs) == 1 else concatenate(recs)
 
 
 def save_npz(rec: Recording, path: str | Path) -> Path:
