@@ -56,3 +56,15 @@ def test_train_at_another_rate_skips_the_mk22_image_and_says_so(tmp_path):
     firmware = tmp_path / "model" / "firmware"
     assert (firmware / "myogen-qemu.elf").is_file()
     assert not (firmware / "myogen-mk22.elf").exists()
+
+
+def test_predict_on_data_of_another_channel_count_names_the_file(tmp_path):
+    """predict/verify read the stream with the model's channel count: a 7-channel file is refused by name."""
+    trained = run_cli("train", "--out", tmp_path / "model", "--no-cv", "--no-firmware", "--quiet")
+    assert trained.exit_code == 0, trained.output
+    rows = ["c0,c1,c2,c3,c4,c5,c6,label,repetition"] + ["1,2,3,4,5,6,7,rest,0"] * 20
+    (tmp_path / "seven.csv").write_text("\n".join(rows) + "\n")
+    for command, extra in (("predict", ["--csv", tmp_path / "p.csv"]), ("verify", ["--no-qemu"])):
+        before = snapshot(tmp_path)
+        result = run_cli(command, tmp_path / "model", tmp_path / "seven.csv", *extra)
+        assert_refused(result, "seven.csv", "7", "8", before=before, after=snapshot(tmp_path))

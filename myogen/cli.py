@@ -511,10 +511,11 @@ def _fixed_model_for(model_dir: Path):
     return checked_fixed_model(model_dir)
 
 
-def _stream(source: Path, fmt: str):
+def _stream(source: Path, fmt: str, channels: int):
+    """The frames of SOURCE as one stream, refused (naming the file) unless it has the model's channel count."""
     from .importers import load_sources
 
-    rec = load_sources([source], None if fmt == "auto" else fmt)
+    rec = load_sources([source], None if fmt == "auto" else fmt, channels=channels)
     rec.require_int8_range(str(source))
     return rec, rec.emg.astype(np.int8)
 
@@ -543,7 +544,7 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
               ("the model", model_dir / "generated" / "fixed_model.json")]
     csv_out = _staged_file(csv_path, force, "--csv", inputs)
     progress = Progress(quiet)
-    _, frames = _stream(source, fmt)
+    _, frames = _stream(source, fmt, fixed.channels)
     progress(f"running {len(frames)} frames through the fixed-point reference")
     results = predict_stream(fixed, frames)
     names = np.asarray(fixed.gestures)
@@ -629,7 +630,7 @@ def verify(model_dir, source, fmt, no_qemu, json_out, quiet):
     generated = model_dir / "generated"
     fixed = _fixed_model_for(model_dir)
     progress = Progress(quiet)
-    _, frames = _stream(source, fmt)
+    _, frames = _stream(source, fmt, fixed.channels)
     progress(f"reference: {len(frames)} frames")
     reference = predict_stream(fixed, frames)
     report = {"frames": int(len(frames)), "targets": {}}
