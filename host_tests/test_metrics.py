@@ -68,3 +68,30 @@ def test_summary_and_errors():
         accuracy([0, 1], [0])
     with pytest.raises(DataError):
         accuracy([], [])
+
+
+# -- rest-decision metrics (issue 7) ------------------------------------------------------
+def test_false_activation_counts_rest_frames_predicted_active():
+    from myogen.metrics import false_activation
+
+    # rest = 0: four rest frames, one predicted 2 -> 1/4; gesture frames do not count
+    assert false_activation([0, 0, 0, 0, 1, 2], [0, 2, 0, 0, 0, 1], rest_class=0) == 0.25
+    # rest at another index
+    assert false_activation([3, 3, 1], [1, 1, 1], rest_class=3) == 1.0
+    assert false_activation([0, 0, 1], [0, 0, 0], rest_class=0) == 0.0
+
+
+def test_gesture_accuracy_counts_rejected_gestures_as_wrong():
+    from myogen.metrics import gesture_accuracy
+
+    # gesture frames: 1->1 right, 1->0 rejected, 2->1 confused, 2->2 right -> 2/4
+    assert gesture_accuracy([0, 1, 1, 2, 2], [1, 1, 0, 1, 2], rest_class=0) == 0.5
+
+
+def test_rest_metrics_need_the_frames_they_measure():
+    from myogen.metrics import false_activation, gesture_accuracy
+
+    with pytest.raises(DataError, match="no rest frames"):
+        false_activation([1, 2], [1, 2], rest_class=0)
+    with pytest.raises(DataError, match="no gesture"):
+        gesture_accuracy([0, 0], [0, 1], rest_class=0)

@@ -14,6 +14,11 @@
   over the number of frames, floored at 0.
 * :func:`change_rate`: the plain fraction of consecutive predictions that
   change, ``changes / (n - 1)``, when no true labels are at hand.
+* :func:`false_activation`: among the frames that *are* rest, the fraction
+  predicted as a non-rest gesture (the armband moving the hand by itself).
+* :func:`gesture_accuracy`: among the frames that are a non-rest gesture,
+  the fraction predicted as exactly that gesture (a rejected weak gesture,
+  predicted rest, counts as wrong).
 
 The definitions follow LibEMG's ``OfflineMetrics`` (``get_AER``,
 ``get_INS``); this is an independent implementation. Labels are integers.
@@ -92,6 +97,28 @@ def change_rate(y_pred) -> float:
     if p.size < 2:
         return 0.0
     return float(np.count_nonzero(p[1:] != p[:-1])) / (p.size - 1)
+
+
+def _class_frames(t: np.ndarray, rest_class: int, rest: bool) -> np.ndarray:
+    sel = (t == rest_class) if rest else (t != rest_class)
+    if not np.any(sel):
+        kind = "rest" if rest else "gesture (non-rest)"
+        raise DataError(f"no {kind} frames to evaluate (rest class {rest_class})")
+    return sel
+
+
+def false_activation(y_true, y_pred, rest_class: int) -> float:
+    """Fraction of true-rest frames predicted as a non-rest gesture."""
+    t, p = _pair(y_true, y_pred)
+    sel = _class_frames(t, rest_class, rest=True)
+    return float(np.count_nonzero(p[sel] != rest_class)) / int(np.count_nonzero(sel))
+
+
+def gesture_accuracy(y_true, y_pred, rest_class: int) -> float:
+    """Fraction of true non-rest frames predicted as their own gesture."""
+    t, p = _pair(y_true, y_pred)
+    sel = _class_frames(t, rest_class, rest=False)
+    return float(np.count_nonzero(p[sel] == t[sel])) / int(np.count_nonzero(sel))
 
 
 def offline_metrics(y_true, y_pred, n_classes: int | None = None,
