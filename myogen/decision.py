@@ -1,0 +1,322 @@
+"""Rest decisions learned from the calibration (float reference).
+
+Every rule here has the same deployed form, chosen so that the fixed-point
+predictor can run it with the operations it already has:
+
+1. 1-NN over prototypes (squared Euclidean, ties to the lowest index); rest
+   may own several prototypes;
+2. the winning gesture c (not rest) is accepted only if the frame's
+   magnitude ``m`` (mean of the channel envelopes) reaches c's threshold,
+   ``m >= t[c]``; otherwise the output is rest.
+
+In the firmware step 2 is one integer comparison per frame: the sum of the
+eight channel envelopes against ``8 * t[c]`` quantised to the same units (a
+table of one integer per gesture, indexed by the winning prototype's
+label). The paper's gate is the special case ``t[c] = g * t0`` for every c.
+
+Rules (:data:`RULES`), all fitted on the training data they are given:
+
+* ``gain``: the paper's ``t = g * t0``; with ``DecisionConfig.gains`` set,
+  g is chosen from that grid by inner cross-validation (below);
+* ``per_gesture``: one threshold per gesture, from that gesture's
+  magnitudes against those of the rest frames the 1-NN gives to it: the
+  thresholds are raised greedily, each step removing the rest frames that
+  cost the least gesture recall, until the estimated false-activation rate
+  is within the target;
+* ``rest_prototypes``: rest is represented by ``rest_prototypes`` (>= 2)
+  prototypes, initialised at the means of equal-count magnitude bands of
+  the rest frames (weak to strong) and trained by DSM with the others, so
+  the 1-NN itself separates rest from weak gestures; a common floor
+  ``g * t0`` with g from ``gains`` (0 included: no floor) is chosen by inner
+  cross-validation.
+
+``rest_prototypes`` is also honoured by ``gain`` and ``per_gesture`` (more
+than one rest prototype under either threshold rule).
+
+Inner cross-validation: leave one repetition out *within the training
+data* gives every training frame an out-of-fold 1-NN winner; the
+false-activation estimate and the gesture recall come from those winners
+and the frames' magnitudes, so nothing outside the training folds is seen
+(the caller's outer folds stay clean). The target is
+``max_false_activation * fa_margin`` (a margin < 1 aims lower, because the
+estimate is made on the training repetitions). With a single training
+repetition there is nothing to hold out: the in-sample winners are used
+and ``details["inner_cv"]`` says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels
+from .crossval import leave_one_repetition_out
+from .errors import DataError, ParameterError
+from .knn import nearest_index
+from .metrics import balanced_accuracy
+from .normalization import normalize
+from .pipeline import Features, TrainingConfig, fit_prototypes
+from .proportional import magnitude
+from .reduction import dsm_python, presentation_order
+
+RULES = ("gain", "per_gesture", "rest_prototypes")
+#: the floor / gain grid the inner CV chooses from when a rule needs one
+DEFAULT_GAINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+
+
+@dataclass(frozen=True)
+class DecisionConfig:
+    """How the rest decision is fitted (prototype settings come from :class:`TrainingConfig`)."""
+
+    rule: str = "per_gesture"
+    max_false_activation: float = 0.02
+    fa_margin: float = 1.0
+    rest_prototypes: int = 1
+    gains: tuple[float, ...] | None = None  # gain: None = TrainingConfig.gain as is
+    floor_gain: float = 0.0  # per_gesture: every threshold at least floor_gain * t0
+
+    def check(self) -> None:
+        if self.rule not in RULES:
+            raise ParameterError(f"--rule must be one of {', '.join(RULES)}, got {self.rule!r}")
+        if not (0.0 <= self.max_false_activation < 1.0):
+            raise ParameterError(
+                f"--max-false-activation must lie in [0, 1), got {self.max_false_activation}")
+        if not (0.0 < self.fa_margin <= 1.0):
+            raise ParameterError(f"fa_margin must lie in (0, 1], got {self.fa_margin}")
+        if isinstance(self.rest_prototypes, bool) or not isinstance(self.rest_prototypes, (int, np.integer)) \
+                or self.rest_prototypes < 1:
+            raise ParameterError(f"--rest-prototypes must be a whole number >= 1, got {self.rest_prototypes!r}")
+        if self.rule == "rest_prototypes" and self.rest_prototypes < 2:
+            raise ParameterError("--rule rest_prototypes needs --rest-prototypes >= 2")
+        for g in (self.gains or ()) + (self.floor_gain,):
+            if not (np.isfinite(g) and g >= 0):
+                raise ParameterError(f"gains must be non-negative numbers, got {g}")
+
+
+@dataclass(frozen=True)
+class DecisionModel:
+    """1-NN over prototypes, then the per-gesture magnitude test ``m >= thresholds[c]``."""
+
+    prototypes: np.ndarray
+    prototype_labels: np.ndarray
+    thresholds: np.ndarray  # one per gesture (raw units); rest's entry is unused (0)
+    rest_index: int | None
+    normalization: str = "none"
+    rule: str = "gain"
+    details: dict = field(default_factory=dict)
+
+    def winners(self, envelope: np.ndarray) -> np.ndarray:
+        x = normalize(np.asarray(envelope, dtype=np.float64), self.normalization)
+        return np.asarray(self.prototype_labels, dtype=np.int64)[nearest_index(x, self.prototypes)]
+
+    def predict(self, envelope: np.ndarray) -> np.ndarray:
+        out = self.winners(envelope)
+        if self.rest_index is not None:
+            reject = magnitude(envelope) < self.thresholds[out]
+            out[reject] = self.rest_index
+        return out
+
+    def to_dict(self) -> dict:
+        return {
+            "rule": self.rule,
+            "thresholds": [float(t) for t in self.thresholds],
+            "prototypes": len(self.prototype_labels),
+            "rest_prototypes": int(np.sum(self.prototype_labels == self.rest_index))
+            if self.rest_index is not None else 0,
+            **self.details,
+        }
+
+
+# -- prototypes --------------------------------------------------------------------------
+def refine_prototypes(prototypes: np.ndarray, labels: np.ndarray, x: np.ndarray, y: np.ndarray,
+                      iterations: int, learning_rate: float, seed: int = 0) -> np.ndarray:
+    """DSM passes over ``(x, y)`` starting from the given prototypes (the C kernel when it builds).
+
+    DSM is incremental (the paper's R4): this is also how a model is
+    updated from new data starting from its old prototypes. Returns new
+    prototypes; the inputs are not modified.
+    """
+    W = np.array(prototypes, dtype=np.float64, order="C", copy=True)
+    wlab = np.ascontiguousarray(labels, dtype=np.int32)
+    X = np.array(x, dtype=np.float64, order="C", copy=True)
+    Y = np.ascontiguousarray(y, dtype=np.int32)
+    order = presentation_order(X.shape[0], int(iterations), "pass", int(seed))
+    try:
+        kernels.load()
+        kernels.dsm(W, wlab, X, Y, order, float(learning_rate))
+    except kernels.KernelBuildError:
+        dsm_python(W, wlab, X, Y, order, float(learning_rate))
+    return W
+
+
+def rest_band_prototypes(x: np.ndarray, mag: np.ndarray, y: np.ndarray, n_classes: int, rest_index: int,
+                         n_rest: int) -> tuple[np.ndarray, np.ndarray]:
+    """Initial prototypes: each gesture's mean, rest as ``n_rest`` magnitude-band means.
+
+    The rest frames, sorted by magnitude, are cut into ``n_rest`` bands of
+    (nearly) equal count; each band's mean is one prototype, so rest is
+    covered from its quietest to its strongest frames. Grouped by class in
+    ascending label order, like :func:`myogen.reduction.initial_prototypes`.
+    """
+    protos, labels = [], []
+    for c in range(n_classes):
+        idx = np.flatnonzero(y == c)
+        if c != rest_index:
+            protos.append(x[idx].mean(axis=0))
+            labels.append(c)
+            continue
+        if idx.size < n_rest:
+            raise ParameterError(f"--rest-prototypes {n_rest}: only {idx.size} rest frames to train them")
+        for band in np.array_split(idx[np.argsort(mag[idx], kind="stable")], n_rest):
+            protos.append(x[band].mean(axis=0))
+            labels.append(c)
+    return np.asarray(protos), np.asarray(labels, dtype=np.int64)
+
+
+def _fit_prototypes(x, mag, y, n_classes, rest_index, config: TrainingConfig, n_rest: int):
+    if n_rest == 1 or rest_index is None:
+        return fit_prototypes(x, y, config.reduction, config)
+    if config.reduction != "dsm":
+        raise ParameterError(f"--rest-prototypes {n_rest} needs --reduction dsm (got {config.reduction})")
+    W, lab = rest_band_prototypes(x, mag, y, n_classes, rest_index, n_rest)
+    return refine_prototypes(W, lab, x, y, config.iterations, config.learning_rate, config.seed), lab
+
+
+# -- inner cross-validation --------------------------------------------------------------
+def out_of_fold_winners(x, mag, y, reps, n_classes, rest_index, config: TrainingConfig,
+                        n_rest: int) -> tuple[np.ndarray, bool]:
+    """Each training frame's 1-NN winner from prototypes fitted without its repetition.
+
+    Returns (winners, True); with one repetition only, the in-sample winners and False.
+    """
+    if np.unique(reps).size < 2:
+        protos, lab = _fit_prototypes(x, mag, y, n_classes, rest_index, config, n_rest)
+        return np.asarray(lab)[nearest_index(x, protos)], False
+    out = np.empty(len(y), dtype=np.int64)
+    for tr, te in leave_one_repetition_out(reps):
+        if np.unique(y[tr]).size < n_classes:
+            raise DataError("a gesture is missing from all but one repetition; inner cross-validation needs it in two")
+        protos, lab = _fit_prototypes(x[tr], mag[tr], y[tr], n_classes, rest_index, config, n_rest)
+        out[te] = np.asarray(lab)[nearest_index(x[te], protos)]
+    return out, True
+
+
+def gated(winners: np.ndarray, mag: np.ndarray, thresholds: np.ndarray, rest_index: int) -> np.ndarray:
+    out = winners.copy()
+    out[mag < thresholds[winners]] = rest_index
+    return out
+
+
+def choose_gain(winners, mag, y, n_classes, rest_index, t0, gains, target) -> tuple[float, dict]:
+    """The gain whose gate gives the best balanced accuracy with false activations <= target.
+
+    When no gain meets the target, the one with the fewest false
+    activations (then the best balanced accuracy). Ties: the lower gain.
+    """
+    rest = y == rest_index
+    table = []
+    for g in gains:
+        th = np.full(n_classes, g * t0)
+        th[rest_index] = 0.0
+        pred = gated(winners, mag, th, rest_index)
+        fa = float(np.mean(pred[rest] != rest_index))
+        table.append((float(g), fa, float(balanced_accuracy(y, pred))))
+    ok = [row for row in table if row[1] <= target]
+    best = max(ok, key=lambda r: (r[2], -r[0])) if ok else min(table, key=lambda r: (r[1], -r[2], r[0]))
+    return best[0], {"inner": [{"gain": g, "false_activation": fa, "balanced_accuracy": ba}
+                               for g, fa, ba in table]}
+
+
+def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor=0.0) -> np.ndarray:
+    """Per-gesture thresholds meeting ``target`` false activations on these frames.
+
+    Start at ``floor`` for every gesture. While more than
+    ``floor(target * rest frames)`` rest frames are accepted as a gesture,
+    raise one gesture's threshold just above one of its accepted rest
+    frames (a threshold rejects everything below it), the raise that costs
+    the smallest fraction of the gesture's own correctly-won frames per
+    rest frame removed (ties: the raise removing the most, then the lowest
+    gesture index). A threshold
+    sits midway between the rest magnitude it excludes and the next
+    magnitude above it among the frames that gesture wins, or just above it.
+    """
+    th = np.zeros(n_classes)
+    if rest_index is None:
+        return th
+    is_rest = y == rest_index
+    budget = int(np.floor(target * np.count_nonzero(is_rest) + 1e-9))
+    rest_mag, own_mag, won_mag, n_own = {}, {}, {}, {}
+    for c in range(n_classes):
+        if c == rest_index:
+            continue
+        th[c] = floor
+        rest_mag[c] = np.sort(mag[is_rest & (winners == c)])
+        own_mag[c] = np.sort(mag[(y == c) & (winners == c)])
+        won_mag[c] = np.sort(mag[winners == c])
+        n_own[c] = max(1, int(np.count_nonzero(y == c)))
+
+    def accepted_rest(c):
+        return int(np.count_nonzero(rest_mag[c] >= th[c]))
+
+    def best_step(c):
+        """(cost per removed rest frame, new threshold) of c's cheapest raise."""
+        acc = rest_mag[c][rest_mag[c] >= th[c]]  # ascending
+        nxt = np.searchsorted(won_mag[c], acc, side="right")
+        above = won_mag[c][np.minimum(nxt, won_mag[c].size - 1)] if won_mag[c].size else acc
+        cand = np.where((nxt < won_mag[c].size) & (above > acc), (acc + above) / 2,
+                        np.nextafter(acc, np.inf))
+        removed = np.searchsorted(rest_mag[c], cand, side="left") - (rest_mag[c].size - acc.size)
+        lost = np.searchsorted(own_mag[c], cand, side="left") - np.searchsorted(own_mag[c], th[c], side="left")
+        ratio = lost / n_own[c] / removed
+        # the cheapest rate; among equal rates the raise that removes the most
+        j = np.flatnonzero(ratio == ratio.min())[-1]
+        return float(ratio[j]), float(cand[j])
+
+    while sum(accepted_rest(c) for c in rest_mag) > budget:
+        steps = {c: best_step(c) for c in rest_mag if accepted_rest(c)}
+        c = min(steps, key=lambda k: (steps[k][0], k))
+        th[c] = steps[c][1]
+    return th
+
+
+# -- fitting -----------------------------------------------------------------------------
+def fit_decision(feats: Features, config: TrainingConfig, decision: DecisionConfig) -> DecisionModel:
+    """Fit prototypes and the rest decision on ``feats`` (training frames only)."""
+    config.check()
+    decision.check()
+    n = len(feats.gestures)
+    rest = feats.rest_index
+    x = normalize(feats.envelope, config.normalize)
+    mag = magnitude(feats.envelope)
+    y = feats.labels
+    n_rest = decision.rest_prototypes if rest is not None else 1
+    protos, lab = _fit_prototypes(x, mag, y, n, rest, config, n_rest)
+    th = np.zeros(n)
+    details: dict = {}
+    if rest is not None:
+        t0 = float(mag[y == rest].mean())
+        target = decision.max_false_activation * decision.fa_margin
+        gains = decision.gains if decision.rule == "gain" else (decision.gains or DEFAULT_GAINS)
+        if decision.rule == "gain" and gains is None:
+            th[:] = config.gain * t0
+            details["gain"] = float(config.gain)
+        else:
+            winners, inner = out_of_fold_winners(x, mag, y, feats.repetitions, n, rest, config, n_rest)
+            details["inner_cv"] = inner
+            if decision.rule == "per_gesture":
+                th = per_gesture_thresholds(winners, mag, y, n, rest, target, decision.floor_gain * t0)
+            else:
+                g, info = choose_gain(winners, mag, y, n, rest, t0, gains, target)
+                th[:] = g * t0
+                details.update(gain=g, **info)
+        th[rest] = 0.0
+        details["rest_magnitude"] = t0
+    return DecisionModel(np.asarray(protos, dtype=np.float64), np.asarray(lab, dtype=np.int64), th, rest,
+                         config.normalize, decision.rule, details)
+
+
+def decision_rule(config: TrainingConfig, decision: DecisionConfig):
+    """A rule for :mod:`myogen.cross_session`: ``features -> DecisionModel``."""
+    decision.check()
+    return lambda feats: fit_decision(feats, config, decision)
