@@ -20,9 +20,8 @@ Rules (:data:`RULES`), all fitted on the training data they are given:
   g is chosen from that grid by inner cross-validation (below);
 * ``per_gesture``: one threshold per gesture, from that gesture's
   magnitudes against those of the rest frames the 1-NN gives to it: the
-  thresholds are raised greedily, each step removing the rest frames that
-  cost the least gesture recall, until the estimated false-activation rate
-  is within the target;
+  thresholds that keep the estimated false activations within the target
+  at the least loss of gesture recall (solved exactly);
 * ``rest_prototypes``: rest is represented by ``rest_prototypes`` (>= 2)
   prototypes, initialised at the means of equal-count magnitude bands of
   the rest frames (weak to strong) and trained by DSM with the others, so
@@ -228,22 +227,69 @@ def choose_gain(winners, mag, y, n_classes, rest_index, t0, gains, target) -> tu
                                for g, fa, ba in table]}
 
 
-def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor=0.0) -> np.ndarray:
-    """Per-gesture thresholds meeting ``target`` false activations on these frames.
+def _cuts(rest_mag, own_mag, won_mag, floor):
+    """Candidate thresholds of one gesture: (threshold, rest frames accepted, own frames lost), ascending."""
+    acc = np.unique(rest_mag[rest_mag >= floor])
+    nxt = np.searchsorted(won_mag, acc, side="right")
+    above = won_mag[np.minimum(nxt, won_mag.size - 1)] if won_mag.size else acc
+    # midway to the next magnitude this gesture wins, or just above when none is larger
+    mids = np.where((nxt < won_mag.size) & (above > acc), (acc + above) / 2, np.nextafter(acc, np.inf))
+    t = np.r_[floor, mids]
+    accepted = rest_mag.size - np.searchsorted(rest_mag, t, side="left")
+    lost = np.searchsorted(own_mag, t, side="left") - np.searchsorted(own_mag, floor, side="left")
+    return t, accepted, lost
 
-    Start at ``floor`` for every gesture. While more than
-    ``floor(target * rest frames)`` rest frames are accepted as a gesture,
-    raise one gesture's threshold just above one of its accepted rest
-    frames (a threshold rejects everything below it), the raise that costs
-    the smallest fraction of the gesture's own correctly-won frames per
-    rest frame removed (ties: the raise removing the most, then the lowest
-    gesture index). A threshold
-    sits midway between the rest magnitude it excludes and the next
-    magnitude above it among the frames that gesture wins, or just above it.
+
+def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor=0.0) -> np.ndarray:
+    """Per-gesture thresholds meeting ``target`` false activations on these frames, at the least recall cost.
+
+    A threshold ``t[c]`` rejects the frames the 1-NN gives to gesture c
+    below it: rest frames (false activations avoided) and c's own frames
+    (recall lost). At most ``floor(target * rest frames)`` rest frames may
+    stay accepted in total; within that budget the thresholds maximise the
+    balanced accuracy of these frames (each gesture's frames lost over its
+    count, plus the rest frames accepted over rest's count), exactly, by
+    dynamic programming over the gestures. The
+    candidates are ``floor`` and, for each rest magnitude above it, the
+    point midway to the next magnitude that gesture wins (or just above it).
+    Ties: lower thresholds for lower gesture indices, then the lower
+    threshold. Every threshold is at least ``floor``.
     """
     th = np.zeros(n_classes)
     if rest_index is None:
         return th
+    is_rest = y == rest_index
+    n_rest = max(1, int(np.count_nonzero(is_rest)))
+    budget = int(np.floor(target * np.count_nonzero(is_rest) + 1e-9))
+    gestures = [c for c in range(n_classes) if c != rest_index]
+    # per gesture: cost[a] = least fraction of own frames lost with at most a rest frames accepted
+    options = {}
+    for c in gestures:
+        t, accepted, lost = _cuts(np.sort(mag[is_rest & (winners == c)]), np.sort(mag[(y == c) & (winners == c)]),
+                                  np.sort(mag[winners == c]), floor)
+        # the fall in balanced accuracy: own frames lost (gesture recall) and rest frames accepted (rest recall)
+        frac = lost / max(1, int(np.count_nonzero(y == c))) + accepted / n_rest
+        cost = np.full(budget + 1, np.inf)
+        pick = np.zeros(budget + 1, dtype=np.int64)
+        for a in range(budget + 1):
+            ok = np.flatnonzero(accepted <= a)  # the last candidate accepts none: never empty
+            j = ok[np.flatnonzero(frac[ok] <= frac[ok].min() + 1e-12)[0]]  # the lowest such threshold
+            cost[a], pick[a] = frac[j], j
+        options[c] = (t, cost, pick)
+    # best[i][b]: least cost of gestures[i:] with at most b rest frames accepted among them
+    best = [np.zeros(budget + 1) for _ in range(len(gestures) + 1)]
+    for i in range(len(gestures) - 1, -1, -1):
+        cost = options[gestures[i]][1]
+        nxt = best[i + 1]
+        best[i] = np.array([np.min(cost[:b + 1] + nxt[b::-1]) for b in range(budget + 1)])
+    b = budget
+    for i, c in enumerate(gestures):
+        t, cost, pick = options[c]
+        total = cost[:b + 1] + best[i + 1][b::-1]  # a = 0 .. b
+        a = int(np.flatnonzero(total <= total.min() + 1e-12)[-1])  # most accepted = lowest threshold
+        th[c] = t[pick[a]]
+        b -= a
+    return th
     is_rest = y == rest_index
     budget = int(np.floor(target * np.count_nonzero(is_rest) + 1e-9))
     rest_mag, own_mag, won_mag, n_own = {}, {}, {}, {}
