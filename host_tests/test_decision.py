@@ -30,13 +30,11 @@ M = np.array([2, 3, 4, 5, 1, 1, 1, 1, 1, 1] + [3.5, 10, 11, 12] + [4.5, 20, 21, 
 
 
 @pytest.mark.parametrize("target, expected", [
-    # balanced accuracy counts a lost gesture frame 1/4 (4 frames each) and an accepted rest frame 1/10:
-    # gesture 1 rises free of cost above m = 3 (midway to its own 3.5), and no further (4 -> 7 would lose
-    # its 3.5 frame: 1/4 for 1/10); gesture 2 stays (5 -> 12.5 would lose its 4.5 frame)
-    (0.4, [0, 3.25, 0]),
-    (0.2, [0, 3.25, 0]),
-    # budget 1: keeping gesture 1's m = 4 or gesture 2's m = 5 costs the same; the tie keeps the lower
-    # threshold for gesture 1, so gesture 2 rises to 12.5 (midway between 5 and the 20 it wins)
+    (0.4, [0, 0, 0]),       # 4 of 10 rest frames accepted: within the budget, nothing rises
+    (0.3, [0, 2.5, 0]),     # budget 3: gesture 1 rises free of cost above m = 2 (midway to the 3 it wins)
+    (0.2, [0, 3.25, 0]),    # budget 2: and above m = 3 (midway to its own 3.5), still free
+    # budget 1: keeping gesture 1's m = 4 or gesture 2's m = 5 costs the same 1/4 of a gesture; the tie
+    # keeps the lower threshold for gesture 1, so gesture 2 rises to 12.5 (midway between 5 and its 20)
     (0.1, [0, 3.25, 12.5]),
     (0.0, [0, 7.0, 12.5]),  # no rest frame may pass: both rise, midway between 4 and 10, 5 and 20
 ])
@@ -66,10 +64,10 @@ def test_per_gesture_thresholds_meet_the_target_on_a_synthetic_set():
 
 
 def test_per_gesture_thresholds_respect_the_floor():
-    # floor 5: gesture 1 has no rest frame above it (5 it is); gesture 2 still accepts its m = 5 rest frame
-    # and loses its 4.5 at the floor, so rising to 12.5 costs nothing more and removes the activation
+    # floor 5: gesture 1 keeps no rest frame; gesture 2 keeps its m = 5 one (within the budget of 4)
     th = per_gesture_thresholds(W, M, Y, 3, 0, 0.4, floor=5.0)
-    assert th.tolist() == [0, 5.0, 12.5]
+    assert th.tolist() == [0, 5.0, 5.0]
+    assert per_gesture_thresholds(W, M, Y, 3, 0, 0.0, floor=5.0).tolist() == [0, 5.0, 12.5]
 
 
 def test_choose_gain_by_hand():

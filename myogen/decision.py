@@ -246,10 +246,11 @@ def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor
     A threshold ``t[c]`` rejects the frames the 1-NN gives to gesture c
     below it: rest frames (false activations avoided) and c's own frames
     (recall lost). At most ``floor(target * rest frames)`` rest frames may
-    stay accepted in total; within that budget the thresholds maximise the
-    balanced accuracy of these frames (each gesture's frames lost over its
-    count, plus the rest frames accepted over rest's count), exactly, by
-    dynamic programming over the gestures. The
+    stay accepted in total; within that budget the thresholds lose the
+    least gesture recall (the sum over gestures of the fraction of its
+    frames rejected), exactly, by dynamic programming over the gestures.
+    Rest recall is not traded beyond the budget: a raise that is free on
+    the calibration can still reject weak gestures on new data. The
     candidates are ``floor`` and, for each rest magnitude above it, the
     point midway to the next magnitude that gesture wins (or just above it).
     Ties: lower thresholds for lower gesture indices, then the lower
@@ -259,7 +260,6 @@ def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor
     if rest_index is None:
         return th
     is_rest = y == rest_index
-    n_rest = max(1, int(np.count_nonzero(is_rest)))
     budget = int(np.floor(target * np.count_nonzero(is_rest) + 1e-9))
     gestures = [c for c in range(n_classes) if c != rest_index]
     # per gesture: cost[a] = least fraction of own frames lost with at most a rest frames accepted
@@ -267,8 +267,8 @@ def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor
     for c in gestures:
         t, accepted, lost = _cuts(np.sort(mag[is_rest & (winners == c)]), np.sort(mag[(y == c) & (winners == c)]),
                                   np.sort(mag[winners == c]), floor)
-        # the fall in balanced accuracy: own frames lost (gesture recall) and rest frames accepted (rest recall)
-        frac = lost / max(1, int(np.count_nonzero(y == c))) + accepted / n_rest
+        # only gesture recall is traded: within the budget a raise can only cost weak gestures on new data
+        frac = lost / max(1, int(np.count_nonzero(y == c)))
         cost = np.full(budget + 1, np.inf)
         pick = np.zeros(budget + 1, dtype=np.int64)
         for a in range(budget + 1):
@@ -286,7 +286,9 @@ def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor
     for i, c in enumerate(gestures):
         t, cost, pick = options[c]
         total = cost[:b + 1] + best[i + 1][b::-1]  # a = 0 .. b
-        a = int(np.flatnonzero(total <= total.min() + 1e-12)[-1])  # most accepted = lowest threshold
+        tied = np.flatnonzero(total <= total.min() + 1e-12)
+        # the lowest threshold among the ties, using no more of the budget than it needs
+        a = int(tied[np.argmin(t[pick[tied]])])
         th[c] = t[pick[a]]
         b -= a
     return th
