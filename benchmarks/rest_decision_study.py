@@ -1,0 +1,494 @@
+"""Which rest decision? Within- and cross-session figures for every rule, and recalibration baselines.
+
+Regenerates docs/rest-decision.md:
+
+    python benchmarks/rest_decision_study.py --out docs/rest-decision.md [--jobs 1]
+
+Data: every shared dataset with several sessions per person -- myo-readings
+(4 people x sessions 1-3) and the Côté-Allard EvaluationDataset (18 people x
+training0, Test0, Test1). The held-out split (HELD_OUT) is declared here,
+before any tuning: the rule defaults are chosen from the tuning people only
+(:func:`choose_default`) and the held-out people are reported separately.
+
+Per session: leave-one-repetition-out within the session; per person: fit on
+the first session, score the other two (cross-session). Every figure is on
+settled frames at the 50 Hz feature rate; smoothing votes over the decision
+stream at that rate. DSM runs in its C kernel. myogen defaults otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pickle
+import sys
+import time
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from myogen.cross_session import (FIGURES, Session, cross_session, load_session, mean_scores, paper_rule,
+                                  score_session, subset, within_session)
+from myogen.decision import (DEFAULT_GAINS, DecisionConfig, DecisionModel, fit_decision, per_gesture_thresholds,
+                             refine_prototypes)
+from myogen.knn import nearest_index
+from myogen.importers import load_sources
+from myogen.normalization import normalize
+from myogen.pipeline import TrainingConfig
+from myogen.proportional import magnitude
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accuracy_table import shared_root  # noqa: E402
+
+#: declared before tuning: never used to choose a default
+HELD_OUT = {"myo-readings": ("45612",), "cote-allard": tuple(f"Male{i}" for i in range(8, 16))}
+TARGET_FA = 0.02
+TARGET_BALANCED = 0.88
+SMOOTHING = (1, 5, 15)
+#: DSM passes of the quick recalibration over the one new repetition
+RECAL_PASSES = 10
+
+
+@dataclass(frozen=True)
+class Candidate:
+    name: str
+    gain: float | None = None  # the paper's rule with this gain (no learned decision)
+    decision: DecisionConfig | None = None
+
+
+CANDIDATES = (
+    Candidate("old default (g = 2.5)", gain=2.5),
+    Candidate("gate off", gain=0.0),
+    Candidate("gain, g by inner CV", decision=DecisionConfig(rule="gain", gains=DEFAULT_GAINS)),
+    *(Candidate(f"per_gesture, margin {m}", decision=DecisionConfig(rule="per_gesture", fa_margin=m))
+      for m in (1.0, 0.75)),
+    *(Candidate(f"rest_prototypes {n}", decision=DecisionConfig(rule="rest_prototypes", rest_prototypes=n))
+      for n in (2, 3, 4)),
+    *(Candidate(f"per_gesture + {n} rest prototypes, margin {m}",
+                decision=DecisionConfig(rule="per_gesture", rest_prototypes=n, fa_margin=m))
+      for n, m in ((2, 1.0), (3, 1.0), (4, 1.0), (2, 0.75), (3, 0.75), (3, 0.5))),
+)
+
+
+def rule_of(c: Candidate):
+    if c.decision is None:
+        return paper_rule(TrainingConfig(gain=c.gain))
+    config = TrainingConfig()
+    return lambda feats: fit_decision(feats, config, c.decision)
+
+
+def cached(rule):
+    """Fit once per training-repetition set: every smoothing window reuses the fold's model."""
+    memo = {}
+
+    def fit(feats):
+        key = (len(feats.labels), tuple(np.unique(feats.repetitions).tolist()))
+        if key not in memo:
+            memo[key] = rule(feats)
+        return memo[key]
+
+    return fit
+
+
+# -- data ---------------------------------------------------------------------------------
+def people(root: Path) -> list[tuple[str, str, list[Path]]]:
+    """(dataset, person, [session paths, first = the calibration session])."""
+    out = []
+    myo = root / "myo-readings-subset" / "_readings_right_hand"
+    for person in sorted({p.name.split("-")[0] for p in myo.iterdir() if p.is_dir()}):
+        out.append(("myo-readings", person, [myo / f"{person}-{i}" for i in (1, 2, 3)]))
+    cote = root / "cote-allard-myoarmband" / "EvaluationDataset"
+    for person in sorted(p.name for p in cote.iterdir() if p.is_dir()):
+        out.append(("cote-allard", person, [cote / person / s for s in ("training0", "Test0", "Test1")]))
+    return out
+
+
+def split_of(dataset: str, person: str) -> str:
+    return "held-out" if person in HELD_OUT[dataset] else "tuning"
+
+
+def load(path: Path, name: str) -> Session:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rec = load_sources([path])
+    return load_session(rec, TrainingConfig(), name)
+
+
+def figures(d: dict) -> dict:
+    return {k: d[k] for k in FIGURES}
+
+
+# -- phase 1: every rule, within and across sessions ------------------------------------------
+def study_person(job) -> dict:
+    dataset, person, paths = job
+    t0 = time.monotonic()
+    sessions = [load(p, f"{person}/{p.name}") for p in paths]
+    out = {"dataset": dataset, "person": person, "split": split_of(dataset, person), "within": {}, "cross": {}}
+    for cand in CANDIDATES:
+        for n in SMOOTHING:
+            out["within"][(cand.name, n)] = []
+        fits = [cached(rule_of(cand)) for _ in sessions]
+        for sess, fit in zip(sessions, fits):
+            for n in SMOOTHING:
+                out["within"][(cand.name, n)].append(figures(within_session(sess, fit, smooth=n)))
+        model = fits[0](sessions[0].features)
+        for n in SMOOTHING:
+            out["cross"][(cand.name, n)] = [figures(r) for r in cross_session(
+                sessions[0], sessions[1:], None, smooth=n, predictor=model)["sessions"]]
+    out["seconds"] = time.monotonic() - t0
+    print(f"  {dataset} {person}: {out['seconds']:.0f} s", file=sys.stderr, flush=True)
+    return out
+
+
+# -- phase 2: recalibration baselines ------------------------------------------------------
+def quick_recalibration(model: DecisionModel, new, passes: int, gain: bool, dsm: bool, refit: bool,
+                        decision: DecisionConfig | None) -> DecisionModel:
+    """Study-only quick recalibration of ``model`` from the short recording ``new``.
+
+    * ``gain``: one amplitude factor k = mean over gestures of (new / old mean
+      magnitude); prototypes and thresholds times k (the model scaled as a
+      whole, so its decision surfaces keep their shape: DSM prototypes are
+      not class means, a per-class scale would distort them);
+    * ``dsm``: ``passes`` DSM passes over the new frames from those prototypes;
+    * ``refit``: the thresholds re-estimated on the new frames (rest level
+      and gesture magnitudes): per-gesture thresholds from the in-sample
+      1-NN winners, or ``g * t0`` with the new rest level t0.
+    (The recalibrate command builds on this later.)
+    """
+    mag = magnitude(new.envelope)
+    n = len(new.gestures)
+    rest = model.rest_index
+    old_mag = np.asarray(model.details["class_magnitude"])
+    new_mag = np.array([mag[new.labels == c].mean() for c in range(n)])
+    k = float(np.mean([new_mag[c] / old_mag[c] for c in range(n) if c != rest])) if gain else 1.0
+    protos = model.prototypes * k
+    th = model.thresholds * k
+    x = normalize(new.envelope, model.normalization)
+    if dsm:
+        protos = refine_prototypes(protos, model.prototype_labels, x, new.labels, passes,
+                                   TrainingConfig().learning_rate)
+    if refit and rest is not None:
+        if decision is not None and decision.rule == "per_gesture":
+            winners = model.prototype_labels[nearest_index(x, protos)]
+            th = per_gesture_thresholds(winners, mag, new.labels, n, rest,
+                                        decision.max_false_activation * decision.fa_margin)
+        else:
+            th = np.full(n, model.details.get("gain", 0.0) * new_mag[rest])
+            th[rest] = 0.0
+    return DecisionModel(protos, model.prototype_labels, th, rest, model.normalization, model.rule,
+                         dict(model.details))
+
+
+def with_class_magnitudes(model, feats) -> DecisionModel:
+    mag = magnitude(feats.envelope)
+    model.details["class_magnitude"] = [float(mag[feats.labels == c].mean()) for c in range(len(feats.gestures))]
+    return model
+
+
+def as_decision_model(cand: Candidate, feats) -> DecisionModel:
+    """The candidate fitted on ``feats``, in the one deployed form."""
+    if cand.decision is not None:
+        return fit_decision(feats, TrainingConfig(), cand.decision)
+    m = paper_rule(TrainingConfig(gain=cand.gain))(feats)
+    th = np.full(len(feats.gestures), m.gate.threshold)
+    if m.gate.rest_index is not None:
+        th[m.gate.rest_index] = 0.0
+    return DecisionModel(m.prototypes, m.prototype_labels, th, m.gate.rest_index, m.normalization, "gain",
+                         {"gain": cand.gain})
+
+
+RECAL_VARIANTS = (
+    ("old model unchanged", None),
+    ("from scratch on 1 repetition", "scratch"),
+    ("recal: amplitude gain k", dict(gain=True, dsm=False, refit=False)),
+    (f"recal: {RECAL_PASSES} DSM passes from old prototypes", dict(gain=False, dsm=True, refit=False)),
+    (f"recal: gain k + {RECAL_PASSES} DSM passes", dict(gain=True, dsm=True, refit=False)),
+    (f"recal: gain k + {RECAL_PASSES} DSM passes + thresholds re-fitted",
+     dict(gain=True, dsm=True, refit=True)),
+)
+
+
+def recal_person(job) -> dict:
+    dataset, person, paths, cand_names = job
+    sessions = [load(p, f"{person}/{p.name}") for p in paths]
+    if any(s.gestures != sessions[0].gestures for s in sessions):
+        raise SystemExit(f"{person}: sessions list their gestures differently")
+    cands = [c for c in CANDIDATES if c.name in cand_names]
+    out = {"dataset": dataset, "person": person, "split": split_of(dataset, person), "recal": {}}
+    for cand in cands:
+        old = with_class_magnitudes(as_decision_model(cand, sessions[0].features), sessions[0].features)
+        for sess in sessions[1:]:
+            feats = sess.features
+            reps = np.unique(feats.repetitions)
+            short = subset(feats, np.flatnonzero(feats.repetitions == reps[0]))  # one repetition of each gesture
+            rest_reps = reps[1:].tolist()
+            for name, how in RECAL_VARIANTS:
+                if how is None:
+                    model = old
+                elif how == "scratch":
+                    model = as_decision_model(cand, short)
+                else:
+                    model = quick_recalibration(old, short, RECAL_PASSES, decision=cand.decision, **how)
+                fig, _ = score_session(model, sess, sessions[0].gestures, repetitions=rest_reps)
+                out["recal"].setdefault((cand.name, name), []).append(fig)
+    print(f"  recal {dataset} {person}", file=sys.stderr, flush=True)
+    return out
+
+
+# -- choosing and reporting ------------------------------------------------------------------
+def pooled(rows, split, dataset, part, key) -> list[dict]:
+    return [f for r in rows if r["split"] == split and r["dataset"] == dataset for f in r[part].get(key, [])]
+
+
+def choose_default(rows) -> tuple[str, int]:
+    """On the tuning people only: best mean balanced accuracy (datasets weighted equally)
+    among the configurations whose mean false activations are <= TARGET_FA on every dataset."""
+    best, best_score = None, -1.0
+    for cand in CANDIDATES:
+        for n in SMOOTHING:
+            per = [mean_scores(pooled(rows, "tuning", d, "within", (cand.name, n))) for d in HELD_OUT]
+            if any(p["false_activation"] > TARGET_FA for p in per):
+                continue
+            score = float(np.mean([p["balanced_accuracy"] for p in per]))
+            if score > best_score + 1e-12:
+                best, best_score = (cand.name, n), score
+    return best
+
+
+def pct(v) -> str:
+    return "–" if v is None else f"{100 * v:.1f}"
+
+
+def cells(parts: list[dict]) -> str:
+    m = mean_scores(parts)
+    worst = min(p["balanced_accuracy"] for p in parts) if parts else None
+    return " | ".join(pct(m[k]) for k in FIGURES) + f" | {pct(worst)}"
+
+
+HEADER = ("| rule | smoothing | accuracy | balanced | false act. on rest | gesture frames | worst balanced |\n"
+          "|---|---:|---:|---:|---:|---:|---:|")
+
+
+def rule_tables(rows, split, part, chosen) -> list[str]:
+    lines = []
+    for dataset in HELD_OUT:
+        n_sess = len(pooled(rows, split, dataset, part, (CANDIDATES[0].name, 1)))
+        lines += ["", f"**{dataset}, {split} ({n_sess} {'sessions' if part == 'within' else 'test sessions'})**",
+                  "", HEADER]
+        for cand in CANDIDATES:
+            for n in SMOOTHING:
+                mark = " **(chosen)**" if (cand.name, n) == chosen else ""
+                lines.append(f"| {cand.name}{mark} | {n} | {cells(pooled(rows, split, dataset, part, (cand.name, n)))} |")
+    return lines
+
+
+def recal_tables(rows, within_rows, split, cand_names) -> list[str]:
+    lines = []
+    for dataset in HELD_OUT:
+        lines += ["", f"**{dataset}, {split}**", "",
+                  "| rule | model on the new session | accuracy | balanced | false act. on rest | gesture frames "
+                  "| worst balanced |", "|---|---|---:|---:|---:|---:|---:|"]
+        for cname in cand_names:
+            for vname in [v for v, _ in RECAL_VARIANTS] + ["within session (LORO)"]:
+                if vname.startswith("within"):  # phase 1's LORO figures of the later sessions
+                    parts = [f for r in within_rows if r["split"] == split and r["dataset"] == dataset
+                             for f in r["within"][(cname, 1)][1:]]
+                else:
+                    parts = pooled(rows, split, dataset, "recal", (cname, vname))
+                lines.append(f"| {cname} | {vname} | {cells(parts)} |")
+    return lines
+
+
+def headline(rows, recal, chosen) -> list[str]:
+    """The few figures the recommendation rests on, computed (not typed in)."""
+    keys = [("old default (g = 2.5)", 1), ("gate off", 1), chosen]
+    lines = ["| split | dataset | rule | within: balanced | within: false act. | meets 88 % / 2 % | "
+             "across: balanced | across: false act. |", "|---|---|---|---:|---:|---|---:|---:|"]
+    for split in ("tuning", "held-out"):
+        for d in HELD_OUT:
+            for key in keys:
+                w = mean_scores(pooled(rows, split, d, "within", key))
+                c = mean_scores(pooled(rows, split, d, "cross", key))
+                ok = w["balanced_accuracy"] >= TARGET_BALANCED and w["false_activation"] <= TARGET_FA
+                name = f"{key[0]}{f', smoothing {key[1]}' if key[1] > 1 else ''}"
+                lines.append(f"| {split} | {d} | {name} | {pct(w['balanced_accuracy'])} | "
+                             f"{pct(w['false_activation'])} | {'yes' if ok else 'no'} | "
+                             f"{pct(c['balanced_accuracy'])} | {pct(c['false_activation'])} |")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--people", type=int, default=None, help="only the first N people of each dataset (smoke run)")
+    ap.add_argument("--save", type=Path, default=None, help="also keep the raw figures (pickle) here")
+    ap.add_argument("--report-only", type=Path, default=None, help="rewrite the report from a --save file")
+    args = ap.parse_args()
+    if args.report_only:
+        with open(args.report_only, "rb") as fh:
+            saved = pickle.load(fh)
+        text = report(**saved)
+        if args.out:
+            args.out.write_text(text)
+        print(text)
+        return
+    root = shared_root()
+    jobs = people(root)
+    if args.people:
+        jobs = [j for d in HELD_OUT for j in [j for j in jobs if j[0] == d][:args.people]]
+    # heavy myo-readings people first, so the pool stays busy
+    t0 = time.monotonic()
+    print(f"phase 1: {len(CANDIDATES)} rules x {len(SMOOTHING)} smoothings, {len(jobs)} people", file=sys.stderr)
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        rows = list(pool.map(study_person, jobs))
+        chosen = choose_default(rows)
+        print(f"chosen on the tuning people: {chosen}  [{time.monotonic() - t0:.0f} s]", file=sys.stderr)
+        recal_names = ["gate off", chosen[0]] if chosen[0] != "gate off" else ["gate off"]
+        recal = list(pool.map(recal_person, [(d, p, paths, recal_names) for d, p, paths in jobs]))
+    minutes = (time.monotonic() - t0) / 60
+    saved = dict(rows=rows, recal=recal, chosen=chosen, recal_names=recal_names, minutes=minutes, smoke=args.people)
+    if args.save:
+        with open(args.save, "wb") as fh:
+            pickle.dump(saved, fh)
+    text = report(**saved)
+    if args.out:
+        args.out.write_text(text)
+    print(text)
+
+
+#: the reading of the figures, written from the committed run (the study is deterministic: the same data
+#: and seeds give the same tables; if they change, this text must be re-read against them)
+RECOMMENDATION = (
+    "## Recommendation",
+    "",
+    "**Default: `rule=per_gesture`, `rest_prototypes=4`, `max_false_activation=0.02`, `fa_margin=1.0`, no "
+    "smoothing** -- the configuration the declared procedure picks from the tuning people. DSM with four rest "
+    "prototypes (means of four equal-count magnitude bands of the rest frames) and one per gesture, then each "
+    "gesture's own magnitude threshold (`m >= t[winner]`), set so that the false activations estimated by "
+    "leave-one-repetition-out *inside the training repetitions* stay within 2 % at the least loss of gesture "
+    "recall. In the firmware that is three more prototypes (four for rest instead of one) and one integer "
+    "threshold per gesture compared with the envelope sum.",
+    "",
+    "Why, within session:",
+    "",
+    "* Against the old default (g = 2.5): +8.9 points of balanced accuracy on myo-readings tuning "
+    "(81.0 -> 89.9 %, false activations 1.1 -> 1.8 %), +5.3 on Côté-Allard tuning (88.7 -> 94.0 %) and +5.8 on "
+    "the Côté-Allard held-out people (89.8 -> 95.6 %, 0.2 -> 0.3 %). The single gate `2.5 t0` rejects weak "
+    "gestures; that is where the old default lost its balanced accuracy.",
+    "* Against the gate off: the same balanced accuracy on the tuning people (90.0 vs 89.9 %, 94.8 vs 94.0 %) "
+    "with half the false activations on myo-readings (3.4 -> 1.8 %). On Côté-Allard rest is hardly ever "
+    "confused (<= 0.7 % with no gate at all), so there the rule buys nothing and costs 0.3-0.8 points.",
+    "* The simpler learned rules are dominated: `gain` with g by inner CV loses 4 points on myo-readings and "
+    "has bad worst sessions; `rest_prototypes` alone (floor gate by inner CV) stays at 1.5-1.7 % but 2 points "
+    "lower; `per_gesture` with one rest prototype is 0.8 points lower.",
+    "",
+    "The trade-off, and what it does not reach:",
+    "",
+    "* **The issue's target (>= 88 % balanced, <= 2 % false activations) is met on the Côté-Allard held-out "
+    "people (95.6 % / 0.3 %) and on the myo-readings tuning people (89.9 % / 1.8 %), not on the held-out "
+    "myo-readings person 45612 (86.7 % / 2.6 %).** No rule reaches 2 % there (closest: margin 0.5, 2.3 % at "
+    "83.8 %); the old default itself has 3.4 % on that person (and 90.5 % balanced, better than the new "
+    "default's 86.7: on this one person the old gate happened to suit). The gate off gives 90.9 % with "
+    "4.7 % there. One person, three sessions: a small sample, but the direction is clear -- the inner-CV "
+    "estimate of false activations is optimistic on new repetitions (target 2 %: 1.8-2.6 % realised).",
+    "* Aiming lower (`fa_margin` 0.75 or 0.5) lowers the realised rate by only 0.2-0.5 points on the held-out "
+    "person (up to 1 point on the tuning people) and costs 1-4 points of balanced accuracy; on the tuning people it only costs, so it is not the default.",
+    "* 2, 3 and 4 rest prototypes are within 0.4 points of each other everywhere; 4 won on the tuning figures "
+    "because 2 landed at 2.04 % (just over the line). If four extra prototypes cost too much on the M4, 2 is "
+    "the equivalent within noise (and was 0.5 points better on the held-out myo-readings person).",
+    "* Worst session: in Côté-Allard Male5 Test1 rest is confused 14.5 % of the time with no gate; the "
+    "thresholds only bring that to 13.3 % and cost 20 points of balanced accuracy (70 vs 90 %). A magnitude "
+    "threshold cannot separate a rest class that overlaps a gesture in pattern and strength.",
+    "* Smoothing (majority vote over 5 or 15 decisions at 50 Hz, 100 / 300 ms) does not help: the 1 Hz "
+    "envelope already makes consecutive decisions agree, so the vote only delays; on myo-readings the false "
+    "activations rise (1.8 -> 2.0 -> 2.6 % for the default) because just after the settle point the window "
+    "still holds decisions from the gesture before. Not recommended.",
+    "",
+    "Across sessions, nothing adapted, every rule collapses on myo-readings (balanced 67-73 % on the tuning "
+    "people, 70-82 % held-out, against about 90 % within) and less on Côté-Allard (84-92 % against 94-96 %). "
+    "The learned rule does not change that; recalibration has to.",
+    "",
+    "Recalibration baselines (one repetition of each gesture of the new session; the default rule):",
+    "",
+    "* **DSM passes from the old prototypes close most of the gap.** Côté-Allard held-out: 94.8 % (old model "
+    "unchanged 89.7 %, from scratch on the repetition 94.2 %, within session 97.2 %): within 2.4 points of "
+    "within-session, clearly above unchanged, barely above from-scratch. myo-readings held-out: 83.7 % with "
+    "2.5 % false activations (unchanged 74.3 %, from scratch 88.4 % but 7.2 %, within 88.4 % / 2.6 %); "
+    "myo-readings tuning: 82.5 % / 6.2 % against 89.8 % within -- the 5-point target is not met there.",
+    "* Re-fitting the per-gesture thresholds on the one new repetition raises myo-readings held-out to 91.1 % "
+    "but with 8.5 % false activations: one repetition of rest is too little to set thresholds in-sample. The "
+    "recalibrate command needs either more rest (a longer rest recording) or thresholds carried over from the "
+    "old model and rescaled, and its false activations have to be scored, not only its balanced accuracy.",
+    "* One amplitude gain k from a single repetition is no help on its own (myo-readings -4 points, "
+    "Côté-Allard -0.5 to +1.4): gesture strength varies between repetitions about as much as between sessions.",
+    "",
+)
+
+
+def report(rows, recal, chosen, recal_names, minutes, smoke) -> str:
+    n_people = {d: sum(1 for r in rows if r["dataset"] == d) for d in HELD_OUT}
+    lines = [
+        "# Rest decision and cross-session study",
+        "",
+        f"Generated by `python benchmarks/rest_decision_study.py --out docs/rest-decision.md` in {minutes:.0f} min "
+        f"on {os.cpu_count()} shared cores{' (SMOKE RUN: first people only)' if smoke else ''}.",
+        "",
+        "All figures in %, on settled frames (0.5 s after each label change trimmed) at the 50 Hz feature rate, "
+        "fixed-point envelope, DSM (C kernel, 40 passes, one prototype per gesture unless stated), myogen "
+        "defaults otherwise. *False act. on rest*: fraction of rest frames predicted as a gesture; *gesture "
+        "frames*: fraction of gesture frames predicted right (a rejected weak gesture counts as wrong). "
+        "Means are over sessions; *worst balanced* is the worst session.",
+        "",
+        f"Data: myo-readings ({n_people['myo-readings']} people x 3 sessions, 8 classes, 6 repetitions), "
+        f"Côté-Allard EvaluationDataset ({n_people['cote-allard']} people x training0/Test0/Test1, 7 classes, "
+        "4 repetitions). libemg-one-subject is left out: one person, two 3 s repetitions per trial, and "
+        "whether the armband was re-donned between trials is not stated.",
+        "",
+        "**Held-out split, declared in the script before tuning:** myo-readings person "
+        f"{', '.join(HELD_OUT['myo-readings'])} and Côté-Allard {HELD_OUT['cote-allard'][0]}..{HELD_OUT['cote-allard'][-1]}. "
+        "The default below was chosen by the script from the tuning people only (best mean balanced accuracy "
+        f"within session, datasets weighted equally, among rules with mean false activations <= {pct(TARGET_FA)} % "
+        "on each dataset). Rules with `max_false_activation` use 2 %, estimated by inner leave-one-repetition-out "
+        "on the training repetitions only.",
+        "",
+        f"**Chosen default: {chosen[0]}, smoothing window {chosen[1]}.**",
+        "",
+        "## Headline",
+        "",
+        "Within session = leave one repetition out; across = fit on session 1, score sessions 2 and 3 "
+        "unchanged. No smoothing unless stated.",
+        "",
+        *headline(rows, recal, chosen),
+        "",
+        *RECOMMENDATION,
+        "",
+        "## Within session (leave one repetition out)",
+        "",
+        "Issue target on held-out people: balanced accuracy >= 88 % with <= 2 % false activations on rest.",
+    ]
+    lines += ["", "### Tuning people"] + rule_tables(rows, "tuning", "within", chosen)
+    lines += ["", "### Held-out people"] + rule_tables(rows, "held-out", "within", chosen)
+    lines += ["", "## Across sessions (fit on the first session, score the other two, nothing adapted)", "",
+              "### Tuning people"] + rule_tables(rows, "tuning", "cross", chosen)
+    lines += ["", "### Held-out people"] + rule_tables(rows, "held-out", "cross", chosen)
+    lines += ["", "## Recalibration baselines (one repetition of the new session)", "",
+              "Fit on session 1; on each later session, repetition 0 (one repetition of every gesture) is the "
+              "short new recording and the session's other repetitions are scored. *From scratch*: the rule "
+              "fitted on that repetition alone (per-gesture thresholds then fall back to in-sample 1-NN winners). "
+              "*Gain k*: the whole model (prototypes and thresholds) times one amplitude factor, the mean over "
+              "gestures of the new to old mean magnitude. *DSM passes*: "
+              f"{RECAL_PASSES} passes over the new repetition starting from the old prototypes. *Thresholds "
+              "re-fitted*: the rest decision re-estimated on the new repetition (per-gesture thresholds from its "
+              "in-sample 1-NN winners; `g * t0` with its rest level). No smoothing. *Within session*: the same session's leave-one-repetition-out "
+              "figure (the target: within 5 points of it)."]
+    lines += ["", "### Tuning people"] + recal_tables(recal, rows, "tuning", recal_names)
+    lines += ["", "### Held-out people"] + recal_tables(recal, rows, "held-out", recal_names)
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
