@@ -62,8 +62,10 @@ class Candidate:
 CANDIDATES = (
     Candidate("old default (g = 2.5)", gain=2.5),
     Candidate("gate off", gain=0.0),
-    Candidate("gain, g by inner CV", decision=DecisionConfig(rule="gain", gains=DEFAULT_GAINS)),
-    *(Candidate(f"per_gesture, margin {m}", decision=DecisionConfig(rule="per_gesture", fa_margin=m))
+    Candidate("gain, g by inner CV",
+              decision=DecisionConfig(rule="gain", gains=DEFAULT_GAINS, rest_prototypes=1)),
+    *(Candidate(f"per_gesture, margin {m}",
+                decision=DecisionConfig(rule="per_gesture", fa_margin=m, rest_prototypes=1))
       for m in (1.0, 0.75)),
     *(Candidate(f"rest_prototypes {n}", decision=DecisionConfig(rule="rest_prototypes", rest_prototypes=n))
       for n in (2, 3, 4)),

@@ -85,6 +85,13 @@ def test_choose_gain_by_hand():
 
 
 # -- the deployed form ----------------------------------------------------------------------
+def test_the_default_is_the_studied_recommendation():
+    # docs/rest-decision.md recommends exactly this; change both together
+    d = DecisionConfig()
+    assert (d.rule, d.rest_prototypes, d.max_false_activation, d.fa_margin) == ("per_gesture", 4, 0.02, 1.0)
+    d.check()
+
+
 def test_decision_model_rejects_weak_winners():
     protos = np.array([[0.0] * 8, [10.0] * 8, [20.0] * 8])
     model = DecisionModel(protos, np.array([0, 1, 2]), np.array([0.0, 8.0, 30.0]), 0)
@@ -96,7 +103,7 @@ def test_decision_model_rejects_weak_winners():
 
 def test_gain_rule_without_a_grid_is_the_paper_rule(session):
     config = TrainingConfig()
-    ours = fit_decision(session.features, config, DecisionConfig(rule="gain"))
+    ours = fit_decision(session.features, config, DecisionConfig(rule="gain", rest_prototypes=1))
     ref = paper_rule(config)(session.features)
     env = session.stream.envelope
     assert np.array_equal(ours.predict(env), ref.predict(env))

@@ -66,12 +66,16 @@ DEFAULT_GAINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
 @dataclass(frozen=True)
 class DecisionConfig:
-    """How the rest decision is fitted (prototype settings come from :class:`TrainingConfig`)."""
+    """How the rest decision is fitted (prototype settings come from :class:`TrainingConfig`).
+
+    The defaults are the configuration docs/rest-decision.md recommends
+    (chosen on the tuning people of benchmarks/rest_decision_study.py).
+    """
 
     rule: str = "per_gesture"
     max_false_activation: float = 0.02
     fa_margin: float = 1.0
-    rest_prototypes: int = 1
+    rest_prototypes: int = 4
     gains: tuple[float, ...] | None = None  # gain: None = TrainingConfig.gain as is
     floor_gain: float = 0.0  # per_gesture: every threshold at least floor_gain * t0
 
