@@ -9,10 +9,13 @@ predictor can run it with the operations it already has:
    magnitude ``m`` (mean of the channel envelopes) reaches c's threshold,
    ``m >= t[c]``; otherwise the output is rest.
 
-In the firmware step 2 is one integer comparison per frame: the sum of the
-eight channel envelopes against ``8 * t[c]`` quantised to the same units (a
-table of one integer per gesture, indexed by the winning prototype's
-label). The paper's gate is the special case ``t[c] = g * t0`` for every c.
+In the firmware step 2 is one integer comparison per frame: the sum S of
+the eight channel envelopes against ``T[c] = ceil(8 * t[c])`` in the same
+units (for an integer S, ``S >= T[c]`` is exactly ``S >= 8 * t[c]``), a
+table of one integer per gesture indexed by the winning prototype's label.
+The paper's gate is the special case ``t[c] = g * t0`` for every c; rest
+prototypes are ordinary prototypes labelled rest. Smoothing, if wanted, is
+:mod:`myogen.smoothing` (a ring buffer of labels and counters).
 
 Rules (:data:`RULES`), all fitted on the training data they are given:
 
@@ -30,7 +33,8 @@ Rules (:data:`RULES`), all fitted on the training data they are given:
   cross-validation.
 
 ``rest_prototypes`` is also honoured by ``gain`` and ``per_gesture`` (more
-than one rest prototype under either threshold rule).
+than one rest prototype under either threshold rule; the default is 4, so
+``rule="gain", rest_prototypes=1`` is the paper's model).
 
 Inner cross-validation: leave one repetition out *within the training
 data* gives every training frame an out-of-fold 1-NN winner; the
