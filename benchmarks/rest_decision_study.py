@@ -312,6 +312,8 @@ def headline(rows, recal, chosen) -> list[str]:
     for split in ("tuning", "held-out"):
         for d in HELD_OUT:
             for key in keys:
+                if not pooled(rows, split, d, "within", key):
+                    continue  # a smoke run without these people
                 w = mean_scores(pooled(rows, split, d, "within", key))
                 c = mean_scores(pooled(rows, split, d, "cross", key))
                 ok = w["balanced_accuracy"] >= TARGET_BALANCED and w["false_activation"] <= TARGET_FA
