@@ -1,4 +1,4 @@
-"""The envelope filter: Q31 reference vs CMSIS-DSP (bit for bit) and vs scipy (bounded)."""
+"""The envelope filter: Q31 reference and its C kernel vs CMSIS-DSP (bit for bit) and vs scipy (bounded)."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from myogen import kernels
 from myogen.biquad_q31 import BiquadQ31, filter_q31
 from myogen.envelope import (
     INPUT_SHIFT,
@@ -21,6 +22,9 @@ from myogen.errors import ParameterError
 cmsisdsp = pytest.importorskip("cmsisdsp", reason="the test extra cmsisdsp is not installed")
 
 DESIGN = LowpassDesign(sample_rate=200.0)
+#: Both implementations of the filter: the Python loop, and the C kernel where a compiler works.
+BACKENDS = ["python", pytest.param("c", marks=pytest.mark.skipif(
+    not kernels.available(), reason="no working C compiler for the kernels"))]
 
 
 def _cmsis(x_q31: np.ndarray, section: BiquadQ31) -> np.ndarray:
@@ -40,27 +44,30 @@ def _streams():
     yield "steps", np.repeat(rng.choice([-128, 127, 0, 40], 40), 150)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("name,raw", list(_streams()))
-def test_fixed_filter_matches_cmsis_dsp_bit_for_bit(name, raw):
+def test_fixed_filter_matches_cmsis_dsp_bit_for_bit(name, raw, backend):
     section = DESIGN.q31()
     x = rectify_q31(raw)
-    ours, _ = filter_q31(x, section)
+    ours, _ = filter_q31(x, section, backend=backend)
     assert np.array_equal(ours, _cmsis(x, section)), name
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("rate,cutoff", [(200.0, 1.0), (1000.0, 1.0), (200.0, 5.0)])
-def test_other_designs_match_cmsis_dsp(rate, cutoff):
+def test_other_designs_match_cmsis_dsp(rate, cutoff, backend):
     section = LowpassDesign(sample_rate=rate, cutoff_hz=cutoff).q31()
     x = rectify_q31(np.random.default_rng(3).integers(-128, 128, 5000))
-    assert np.array_equal(filter_q31(x, section)[0], _cmsis(x, section))
+    assert np.array_equal(filter_q31(x, section, backend=backend)[0], _cmsis(x, section))
 
 
-def test_filter_in_pieces_equals_filter_at_once():
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_filter_in_pieces_equals_filter_at_once(backend):
     section = DESIGN.q31()
     x = rectify_q31(np.random.default_rng(1).integers(-128, 128, (3000, 8)))
-    whole, _ = filter_q31(x, section)
-    first, state = filter_q31(x[:1234], section)
-    second, _ = filter_q31(x[1234:], section, state)
+    whole, _ = filter_q31(x, section, backend=backend)
+    first, state = filter_q31(x[:1234], section, backend=backend)
+    second, _ = filter_q31(x[1234:], section, state, backend=backend)
     assert np.array_equal(whole, np.concatenate([first, second]))
 
 

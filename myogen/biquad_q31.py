@@ -7,18 +7,27 @@ accumulator. A 1 Hz low-pass at 200 Hz has its poles at |z| ~ 0.978, so Q15
 coefficients would collapse; the Q63 feedback keeps the DC gain right.
 
 Every operation below is the one the generated C performs, in the same order,
-with the same truncations: this module is the bit-exact reference.
+with the same truncations: :func:`filter_q31_python` is the bit-exact reference.
+:func:`filter_q31` runs the same integers in C (``myogen/_kernels/biquad.c``,
+built by :mod:`myogen.kernels`), about a hundred times faster, and falls back
+to the Python loop, with one warning, where no C compiler works.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
+
 POST_SHIFT = 1
 Q31_ONE = 1 << 31
 _MASK32 = np.int64(0xFFFFFFFF)
+BACKENDS = ("auto", "c", "python")
+
+_warned_fallback = False
 
 
 @dataclass(frozen=True)
@@ -72,22 +81,61 @@ def mult32x64(y_q63: np.ndarray, coeff: int) -> np.ndarray:
     return low + high
 
 
+def _start_state(shape: tuple[int, ...], state: tuple[np.ndarray, ...] | None) -> tuple[np.ndarray, ...]:
+    if state is None:
+        zeros = np.zeros(shape, dtype=np.int64)
+        return zeros, zeros.copy(), zeros.copy(), zeros.copy()
+    return tuple(np.asarray(s, dtype=np.int64) for s in state)
+
+
 def filter_q31(
-    x: np.ndarray, section: BiquadQ31, state: tuple[np.ndarray, ...] | None = None
+    x: np.ndarray, section: BiquadQ31, state: tuple[np.ndarray, ...] | None = None,
+    backend: str = "auto",
 ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """Run the section over ``x`` (time along axis 0; any trailing shape).
 
     ``x`` holds Q31 values as integers. Returns the Q31 output (int32) and
     the state ``(x1, x2, y1, y2)`` (x as int64 holding int32 values, y Q63),
     so a stream can be filtered in pieces.
+
+    ``backend``: ``"c"`` (the kernel; :class:`~myogen.kernels.KernelBuildError`
+    if it cannot be built), ``"python"`` (:func:`filter_q31_python`) or
+    ``"auto"`` (C, else Python with a one-time warning). Both give the same
+    integers (tested), so the choice only changes the speed.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "python" or not 0 <= section.post_shift <= 30:  # the kernel's shift range
+        return filter_q31_python(x, section, state)
+    if backend == "auto" and not c_kernel_available():
+        return filter_q31_python(x, section, state)
     x = np.asarray(x, dtype=np.int64)
+    x1, x2, y1, y2 = _start_state(x.shape[1:], state)
+    packed = np.ascontiguousarray(np.stack(np.broadcast_arrays(x1, x2, y1, y2)).reshape(4, -1))
+    y = kernels.biquad_q31(np.ascontiguousarray(x), section.coefficients, section.post_shift, packed)
     shape = x.shape[1:]
-    if state is None:
-        zeros = np.zeros(shape, dtype=np.int64)
-        x1, x2, y1, y2 = zeros, zeros.copy(), zeros.copy(), zeros.copy()
-    else:
-        x1, x2, y1, y2 = (np.asarray(s, dtype=np.int64) for s in state)
+    return y, tuple(packed[i].reshape(shape) for i in range(4))
+
+
+def c_kernel_available() -> bool:
+    """Whether the C kernel builds; warns once (per process) when it does not."""
+    global _warned_fallback
+    try:
+        kernels.load()
+    except kernels.KernelBuildError as exc:
+        if not _warned_fallback:
+            _warned_fallback = True
+            warnings.warn(f"{exc}; using the (much slower) Python filter loop", RuntimeWarning, stacklevel=3)
+        return False
+    return True
+
+
+def filter_q31_python(
+    x: np.ndarray, section: BiquadQ31, state: tuple[np.ndarray, ...] | None = None
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """:func:`filter_q31` as a per-sample loop of numpy int64 operations: the readable reference."""
+    x = np.asarray(x, dtype=np.int64)
+    x1, x2, y1, y2 = _start_state(x.shape[1:], state)
     b0, b1, b2, na1, na2 = (np.int64(c) for c in section.coefficients)
     shift = np.int64(section.post_shift + 1)
     out_shift = np.int64(32 - (section.post_shift + 1))

@@ -13,6 +13,10 @@ its native Q31 integers through :func:`envelope_q31`.
 
 The filter restarts from zero state at the start of every segment of a
 recording (every continuous stretch), as the device does after power-up.
+
+scipy is imported only where a float design or the float envelope is needed
+(:meth:`LowpassDesign.ba` and what calls it, :func:`envelope_float`,
+:func:`envelope_bounds`): its import is a large share of a short command.
 """
 
 from __future__ import annotations
@@ -21,8 +25,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
+from . import biquad_q31
 from .biquad_q31 import BiquadQ31, filter_q31
 from .errors import ParameterError
 
@@ -71,6 +75,8 @@ class LowpassDesign:
 
     def ba(self) -> tuple[np.ndarray, np.ndarray]:
         """Float Butterworth coefficients (scipy's design)."""
+        from scipy import signal
+
         b, a = signal.butter(self.order, self.cutoff_hz, btype="low", fs=self.sample_rate)
         return b, a
 
@@ -108,11 +114,14 @@ def rectify_q31(emg: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(emg, dtype=np.int64)) << INPUT_SHIFT
 
 
-def envelope_q31(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None) -> np.ndarray:
+def envelope_q31(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None,
+                 backend: str = "auto") -> np.ndarray:
     """Fixed-point envelope, int32 Q31 (raw units = value / 2**23).
 
-    All segments are filtered together, padded to the longest, so the
-    per-sample Python loop runs once per time step, not once per segment.
+    ``backend`` is :func:`myogen.biquad_q31.filter_q31`'s. The C kernel
+    filters each segment in turn; the Python loop filters all segments
+    together, padded to the longest, so it runs once per time step, not once
+    per segment. Both give the same integers.
     """
     emg = np.asarray(emg)
     n, ch = emg.shape
@@ -120,24 +129,32 @@ def envelope_q31(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | 
     bounds = _segment_bounds(n, segments)
     if not bounds:
         return out
+    section = design.q31()
+    rect = rectify_q31(emg)
+    if backend == "c" or (backend == "auto" and biquad_q31.c_kernel_available()):
+        for start, stop in bounds:
+            out[start:stop], _ = filter_q31(rect[start:stop], section, backend="c")
+        return out
     longest = max(stop - start for start, stop in bounds)
     batch = np.zeros((longest, len(bounds), ch), dtype=np.int64)
-    rect = rectify_q31(emg)
     for i, (start, stop) in enumerate(bounds):
         batch[: stop - start, i] = rect[start:stop]
-    y, _ = filter_q31(batch, design.q31())
+    y, _ = filter_q31(batch, section, backend="python")
     for i, (start, stop) in enumerate(bounds):
         out[start:stop] = y[: stop - start, i]
     return out
 
 
-def envelope_fixed(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None) -> np.ndarray:
+def envelope_fixed(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None,
+                   backend: str = "auto") -> np.ndarray:
     """Fixed-point envelope in raw units (float64, exact: value / 2**23)."""
-    return envelope_q31(emg, design, segments).astype(np.float64) / RAW_PER_Q31
+    return envelope_q31(emg, design, segments, backend).astype(np.float64) / RAW_PER_Q31
 
 
 def envelope_float(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None) -> np.ndarray:
     """Float envelope in raw units (scipy ``lfilter``, zero initial state per segment)."""
+    from scipy import signal
+
     emg = np.abs(np.asarray(emg, dtype=np.float64))
     out = np.empty_like(emg)
     b, a = design.ba()
@@ -153,6 +170,8 @@ def envelope_bounds(design: LowpassDesign, peak: int = 128) -> tuple[float, floa
     bounded by ``peak * sum(h[h<0])`` and ``peak * sum(h[h>0])``. The
     impulse response is taken long enough for the tail to be negligible.
     """
+    from scipy import signal
+
     b, a = design.ba()
     length = int(40 * design.sample_rate / design.cutoff_hz)
     impulse = np.zeros(length)

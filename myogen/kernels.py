@@ -1,6 +1,7 @@
-"""The DSM and LVQ3 inner loops in C (``myogen/_kernels/dsm.c``), through cffi.
+"""The C kernels, through cffi: the DSM and LVQ3 inner loops (``myogen/_kernels/dsm.c``)
+and the Q31 envelope biquad (``myogen/_kernels/biquad.c``).
 
-The C source ships inside the package. On first use it is compiled with
+The C sources ship inside the package and are compiled together as one module. On first use it is compiled with
 cffi's API mode (``ffi.set_source`` + ``ffi.compile``) into a cache
 directory and reused afterwards:
 
@@ -49,7 +50,12 @@ int64_t myogen_dsm(double *W, const int32_t *wlab, int64_t M, int64_t D,
 int64_t myogen_lvq3(double *W, const int32_t *wlab, int64_t M, int64_t D,
                     const double *X, const int32_t *y, const int64_t *order,
                     int64_t n_order, double rate, double s, double eps_rate);
+void myogen_biquad_q31(const int64_t *x, int32_t *y, int64_t n, int64_t width,
+                       const int64_t *coeffs, int64_t post_shift, int64_t *state);
 """
+
+#: The kernel sources in ``myogen/_kernels/``, compiled as one translation unit.
+SOURCES = ("dsm.c", "biquad.c")
 
 if sys.platform == "win32":  # MSVC: precise IEEE semantics, no contraction
     COMPILE_ARGS = ["/O2", "/fp:strict"]
@@ -69,8 +75,10 @@ _failure: str | None = None
 
 
 def source() -> str:
-    """The C source shipped in the package."""
-    return (resources.files("myogen") / "_kernels" / "dsm.c").read_text(encoding="utf-8")
+    """The C sources shipped in the package, joined (one translation unit)."""
+    folder = resources.files("myogen") / "_kernels"
+    return "\n".join(f"/* ---- {name} ---- */\n" + (folder / name).read_text(encoding="utf-8")
+                     for name in SOURCES)
 
 
 def cache_root() -> Path:
@@ -140,23 +148,34 @@ def build(root: Path | None = None) -> Path:
             f"cannot create the kernel cache {target.parent} ({exc}); set MYOGEN_CACHE_DIR"
         ) from None
     modname = target.name[: -len(importlib.machinery.EXTENSION_SUFFIXES[0])]
-    with _file_lock(target.parent.parent / f"{target.parent.name}.lock"):
-        if target.exists():  # another process built it while we waited
-            return target
-        tmp = tempfile.mkdtemp(prefix=".build-", dir=target.parent)
-        try:
-            ffi = cffi.FFI()
-            ffi.cdef(CDEF)
-            ffi.set_source(modname, source(), extra_compile_args=COMPILE_ARGS,
-                           libraries=LIBRARIES)
-            with _quiet():
-                built = ffi.compile(tmpdir=tmp, verbose=False)
-            os.replace(built, target)
-        except Exception as exc:  # compiler missing or failing: distutils/cffi errors
-            raise KernelBuildError(f"building the C kernels failed: {exc}") from None
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        with _file_lock(target.parent.parent / f"{target.parent.name}.lock"):
+            if target.exists():  # another process built it while we waited
+                return target
+            _build_into(target, modname)
+    except OSError as exc:  # a read-only cache: the lock or the build folder cannot be created
+        raise KernelBuildError(
+            f"cannot write the kernel cache {target.parent} ({exc.strerror or exc}); set MYOGEN_CACHE_DIR"
+        ) from None
     return target
+
+
+def _build_into(target: Path, modname: str) -> None:
+    """Compile in a private folder beside ``target`` and move the product into place."""
+    import cffi
+
+    tmp = tempfile.mkdtemp(prefix=".build-", dir=target.parent)
+    try:
+        ffi = cffi.FFI()
+        ffi.cdef(CDEF)
+        ffi.set_source(modname, source(), extra_compile_args=COMPILE_ARGS, libraries=LIBRARIES)
+        with _quiet():
+            built = ffi.compile(tmpdir=tmp, verbose=False)
+        os.replace(built, target)
+    except Exception as exc:  # compiler missing or failing: distutils/cffi errors
+        raise KernelBuildError(f"building the C kernels failed: {exc}") from None
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -245,3 +264,32 @@ def lvq3(W: np.ndarray, wlab: np.ndarray, X: np.ndarray, y: np.ndarray, order: n
     """Run LVQ3 in place on ``W`` (window ratio ``s``, same-class rate ``eps_rate``)."""
     lib, args = _args(W, wlab, X, y, order)
     return int(lib.myogen_lvq3(*args, float(rate), float(s), float(eps_rate)))
+
+
+def biquad_q31(x: np.ndarray, coefficients, post_shift: int, state: np.ndarray) -> np.ndarray:
+    """The Q31 biquad over ``x`` (n, ...) int64; ``state`` (4, width) int64 is updated in place.
+
+    Returns the int32 output with ``x``'s shape. The integers are
+    :func:`myogen.biquad_q31.filter_q31_python`'s (see ``_kernels/biquad.c``).
+    """
+    mod = load()
+    ffi = mod.ffi
+    if x.dtype != np.int64 or not x.flags.c_contiguous:
+        raise TypeError("x must be a C-contiguous int64 array")
+    n = x.shape[0] if x.ndim else 0
+    width = int(np.prod(x.shape[1:], dtype=np.int64)) if x.ndim else 0
+    if state.dtype != np.int64 or not state.flags.c_contiguous or state.shape != (4, width):
+        raise ValueError(f"state must be a C-contiguous int64 array of shape (4, {width})")
+    if not 0 <= post_shift <= 30:
+        raise ValueError(f"post_shift must lie in 0..30, got {post_shift}")
+    coeffs = np.array([int(c) for c in coefficients], dtype=np.int64)  # OverflowError beyond int64
+    if coeffs.shape != (5,):
+        raise ValueError("need five coefficients: b0, b1, b2, -a1, -a2")
+    y = np.empty(x.shape, dtype=np.int32)
+    if n and width:
+        mod.lib.myogen_biquad_q31(
+            ffi.from_buffer("int64_t[]", x), ffi.from_buffer("int32_t[]", y, require_writable=True),
+            n, width, ffi.from_buffer("int64_t[]", coeffs), int(post_shift),
+            ffi.from_buffer("int64_t[]", state, require_writable=True),
+        )
+    return y
