@@ -277,16 +277,29 @@ def test_train_json_summary_is_machine_readable(tmp_path):
     assert summary["fixed_point"]["accumulator_bits"] == 32
 
 
-def test_progress_draws_a_bar_on_a_terminal_and_lines_in_a_log(capsys):
+def test_progress_draws_a_bar_on_a_terminal_and_lines_in_a_log(capsys, monkeypatch):
+    import io
+    import itertools
+    import re
+    import time
+
     from myogen.cli import Progress
 
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    clock = itertools.count(1000.0, 5.0)  # click's ETA clock: every reading 5 s later
+    monkeypatch.setattr(time, "time", lambda: next(clock))
     bar = Progress(quiet=False)
-    bar.tty = True
+    bar.stream, bar.tty = Terminal(), True
     bar("dsm-knn fold 1/4")
     bar("dsm-knn fold 3/4")
     bar("fitting the final model")
-    err = capsys.readouterr().err
-    assert "\r" in err and "[############------------] 3/4" in err
+    err = bar.stream.getvalue()
+    assert "\r" in err and "dsm-knn" in err
+    assert "[############------------]" in err and "3/4" in err  # two of four folds done, the third under way
+    assert re.search(r"\d\d:\d\d:\d\d", err), err  # the ETA
     assert err.rstrip().endswith("fitting the final model")
     log = Progress(quiet=False)
     log.tty = False

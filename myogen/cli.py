@@ -88,7 +88,8 @@ class Progress:
     """Progress on stderr, silent with --quiet.
 
     A message ending in ``i/n`` (a fold, a sweep step) is a step of a loop:
-    on a terminal it redraws one progress-bar line; in a log (not a
+    on a terminal it drives a ``click.progressbar`` (steps done, the step
+    under way, and an ETA once a step has taken a second); in a log (not a
     terminal) every message is its own line, with the elapsed time.
     """
 
@@ -98,8 +99,10 @@ class Progress:
     def __init__(self, quiet: bool):
         self.quiet = quiet
         self.start = time.monotonic()
-        self.tty = sys.stderr.isatty()
-        self.open_bar = False
+        self.stream = sys.stderr
+        self.tty = self.stream.isatty()
+        self._bar = None  # the open click progress bar and its (label, total)
+        self._loop: tuple[str, int] | None = None
 
     def __call__(self, message: str) -> None:
         if self.quiet:
@@ -108,20 +111,25 @@ class Progress:
         step = self._STEP.match(message) if self.tty else None
         if step:
             label, current, total = step.group(1), int(step.group(2)), int(step.group(3))
-            filled = self.WIDTH * (current - 1) // max(total, 1)  # step `current` is under way
-            bar = "#" * filled + "-" * (self.WIDTH - filled)
-            click.echo(f"\r{stamp} {label} [{bar}] {current}/{total}\033[K", err=True, nl=False)
-            self.open_bar = True
+            if self._bar is None or self._loop != (label, total) or current - 1 < self._bar.pos:
+                self.close()
+                self._bar = click.progressbar(
+                    length=max(total, 1), label=f"{stamp} {label}", file=self.stream, width=self.WIDTH,
+                    show_eta=True, show_pos=False, show_percent=False, item_show_func=lambda item: item,
+                )
+                self._bar.__enter__()
+                self._loop = (label, total)
+            # step `current` is under way: current - 1 are done
+            self._bar.update(max(current - 1 - self._bar.pos, 0), f"{current}/{total}")
+            self._bar.render_progress()
             return
-        if self.open_bar:
-            click.echo("", err=True)
-            self.open_bar = False
-        click.echo(f"{stamp} {message}", err=True)
+        self.close()
+        click.echo(f"{stamp} {message}", file=self.stream)
 
     def close(self) -> None:
-        if self.open_bar:
-            click.echo("", err=True)
-            self.open_bar = False
+        if self._bar is not None:
+            self._bar.__exit__(None, None, None)
+            self._bar, self._loop = None, None
 
 
 # -- shared options ----------------------------------------------------------
