@@ -35,13 +35,13 @@ import shutil
 import sys
 import tempfile
 import threading
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import MyogenError
+from .resources import package_file
 
 CDEF = """
 int64_t myogen_dsm(double *W, const int32_t *wlab, int64_t M, int64_t D,
@@ -76,8 +76,7 @@ _failure: str | None = None
 
 def source() -> str:
     """The C sources shipped in the package, joined (one translation unit)."""
-    folder = resources.files("myogen") / "_kernels"
-    return "\n".join(f"/* ---- {name} ---- */\n" + (folder / name).read_text(encoding="utf-8")
+    return "\n".join(f"/* ---- {name} ---- */\n" + package_file("_kernels", name).read_text(encoding="utf-8")
                      for name in SOURCES)
 
 

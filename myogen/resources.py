@@ -1,7 +1,13 @@
 """Where the shipped data lives, installed or in a source checkout.
 
-``templates/``, ``firmware/`` and ``cmake/`` sit at the top of the repository
-and are copied into the wheel as ``myogen/_data/<name>``.
+Installed, every non-Python file myogen reads is inside the package:
+``myogen/_data/{templates,firmware,cmake}``, ``myogen/_kernels/*.c`` (the
+cffi kernels) and ``myogen/data/`` (the demo). In a checkout the first three
+sit at the top of the repository (where the firmware and CMake projects are
+edited and built) and pyproject's force-include copies them into the wheel
+under ``myogen/_data/<name>``; :func:`data_dir` finds either, the installed
+copy first. host_tests/test_packaging.py checks that the wheel holds all of
+them and that an installed copy uses its own.
 """
 
 from __future__ import annotations
