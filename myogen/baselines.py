@@ -31,7 +31,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 from numpy.random import PCG64, Generator, SeedSequence
 
 from .errors import DataError, ParameterError
@@ -99,6 +98,8 @@ class _RidgeOutputs(ClassifierMixin, BaseEstimator):
             G = A.T @ A if G is None else G + A.T @ A
             R = A.T @ T if R is None else R + A.T @ T
         G[np.diag_indices_from(G)] += alpha
+        import scipy.linalg  # here, not at import: train and predict never need it
+
         try:
             self.coef_ = scipy.linalg.solve(G, R, assume_a="pos")
         except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):

@@ -14,9 +14,9 @@ its native Q31 integers through :func:`envelope_q31`.
 The filter restarts from zero state at the start of every segment of a
 recording (every continuous stretch), as the device does after power-up.
 
-scipy is imported only where a float design or the float envelope is needed
-(:meth:`LowpassDesign.ba` and what calls it, :func:`envelope_float`,
-:func:`envelope_bounds`): its import is a large share of a short command.
+The float design and impulse response come from :mod:`myogen.filter_design`
+(scipy's operations, without importing scipy: that import alone is a large
+share of a short command); scipy is imported only by :func:`envelope_float`.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import numpy as np
 from . import biquad_q31
 from .biquad_q31 import BiquadQ31, filter_q31
 from .errors import ParameterError
+from .filter_design import butter_lowpass, impulse_response
 
 #: ``|x| << INPUT_SHIFT`` puts the rectified int8 sample (0..128) into Q31:
 #: 128 << 23 = 2**30, leaving one bit of headroom for the filter's overshoot.
@@ -74,11 +75,8 @@ class LowpassDesign:
                                  f"cannot be quantised: {exc}") from None
 
     def ba(self) -> tuple[np.ndarray, np.ndarray]:
-        """Float Butterworth coefficients (scipy's design)."""
-        from scipy import signal
-
-        b, a = signal.butter(self.order, self.cutoff_hz, btype="low", fs=self.sample_rate)
-        return b, a
+        """Float Butterworth coefficients (scipy's design, bit for bit: :mod:`myogen.filter_design`)."""
+        return butter_lowpass(self.cutoff_hz, self.sample_rate)
 
     def q31(self) -> BiquadQ31:
         """The quantised section the firmware uses."""
@@ -170,11 +168,6 @@ def envelope_bounds(design: LowpassDesign, peak: int = 128) -> tuple[float, floa
     bounded by ``peak * sum(h[h<0])`` and ``peak * sum(h[h>0])``. The
     impulse response is taken long enough for the tail to be negligible.
     """
-    from scipy import signal
-
     b, a = design.ba()
-    length = int(40 * design.sample_rate / design.cutoff_hz)
-    impulse = np.zeros(length)
-    impulse[0] = 1.0
-    h = signal.lfilter(b, a, impulse)
+    h = impulse_response(b, a, int(40 * design.sample_rate / design.cutoff_hz))
     return peak * float(h[h < 0].sum()), peak * float(h[h > 0].sum())

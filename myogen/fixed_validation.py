@@ -23,11 +23,11 @@ import types
 import typing
 
 import numpy as np
-from scipy import signal
 
 from .biquad_q31 import POST_SHIFT, BiquadQ31
 from .envelope import INPUT_SHIFT
 from .fields import Fields, check_array, check_int, check_number, kind, shown
+from .filter_design import impulse_response
 from .gestures import check_names
 
 INT16 = (-(1 << 15), (1 << 15) - 1)
@@ -246,9 +246,7 @@ def _envelope_bounds_q31(coefficients, post_shift: int, f: Fields) -> tuple[int,
     length = 3 if radius == 0.0 else int(math.log(_TAIL) / math.log(radius)) + 3
     if length > _MAX_RESPONSE:
         raise f.error("coefficients", f"is a filter too slow to bound (pole radius {radius:.9g})")
-    impulse = np.zeros(length)
-    impulse[0] = 1.0
-    h = signal.lfilter(b, a, impulse)
+    h = impulse_response(b, a, length)
     scale = float(128 << INPUT_SHIFT)
     margin = ROUNDING_MARGIN_Q31
     return (int(math.floor(scale * float(h[h < 0].sum()))) - margin,

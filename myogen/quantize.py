@@ -45,11 +45,11 @@ from dataclasses import asdict, dataclass
 from fractions import Fraction
 
 import numpy as np
-from scipy import signal
 
 from . import __version__
 from .biquad_q31 import BiquadQ31
 from .envelope import INPUT_SHIFT, MAX_RATE_PER_CUTOFF, envelope_bounds
+from .filter_design import impulse_response
 from .errors import ParameterError
 from .model import Model
 from .normalization import CLAMP_RANGE
@@ -329,9 +329,7 @@ def _section(design) -> BiquadQ31:
 def _section_bounds(section: BiquadQ31, design, peak: int = 128) -> tuple[float, float]:
     """Like :func:`myogen.envelope.envelope_bounds`, for the quantised coefficients."""
     b, a = section.as_float()
-    impulse = np.zeros(int(40 * design.sample_rate / design.cutoff_hz))
-    impulse[0] = 1.0
-    h = signal.lfilter(b, a, impulse)
+    h = impulse_response(b, a, int(40 * design.sample_rate / design.cutoff_hz))
     return peak * float(h[h < 0].sum()), peak * float(h[h > 0].sum())
 
 
