@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 from myogen import biquad_q31, kernels
 from myogen.biquad_q31 import BiquadQ31, filter_q31, filter_q31_python
 from myogen.envelope import LowpassDesign, envelope_q31, rectify_q31
+from myogen.resources import package_file
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="no working C compiler for the kernels")
 
@@ -192,3 +193,66 @@ def test_unwritable_cache_falls_back_to_the_loop(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "kernel cache" in out.stdout and "Python filter loop" in out.stdout
     assert "MYOGEN_CACHE_DIR" in out.stdout
+
+
+HARNESS = r"""
+#include <inttypes.h>
+#include <stdint.h>
+#include <stdio.h>
+void myogen_biquad_q31(const int64_t *x, int32_t *y, int64_t n, int64_t width,
+                       const int64_t *coeffs, int64_t post_shift, int64_t *state);
+int main(void)
+{
+    static const int64_t x[12] = {INT64_MIN, INT64_MAX, INT32_MIN, INT32_MAX, -1, 1,
+                                  INT64_MIN, 0, INT64_MAX, -5, 7, INT64_MIN};
+    static const int64_t cs[3][5] = {{INT64_MIN, INT64_MAX, INT64_MIN, INT64_MAX, INT64_MIN},
+                                     {INT32_MIN, INT32_MIN, INT32_MIN, INT32_MIN, INT32_MIN},
+                                     {INT32_MAX, -1, INT32_MAX, INT32_MIN, INT32_MAX}};
+    for (int c = 0; c < 3; ++c) {
+        for (int ps = 0; ps <= 30; ps += 10) {
+            int64_t st[8] = {INT64_MIN, INT64_MAX, INT64_MAX, INT64_MIN, INT64_MIN, INT64_MIN, INT64_MAX, -1};
+            int32_t y[12];
+            myogen_biquad_q31(x, y, 6, 2, cs[c], ps, st);
+            for (int i = 0; i < 12; ++i) printf("%" PRId32 " ", y[i]);
+            for (int i = 0; i < 8; ++i) printf("%" PRId64 " ", st[i]);
+            printf("\n");
+        }
+    }
+    return 0;
+}
+"""
+
+
+def test_kernel_has_no_undefined_behaviour_at_the_int64_extremes(tmp_path):
+    """Every input, state and coefficient at the int64/int32 extremes: UBSan-clean under -Wconversion
+    -Wpedantic -Werror, and the same wrapped integers as numpy's int64 loop."""
+    import shutil
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler (cc) for the sanitizer build")
+    (tmp_path / "h.c").write_text(HARNESS)
+    exe = tmp_path / "h"
+    flags = ["-std=c99", "-O1", "-Wall", "-Wextra", "-Wconversion", "-Wpedantic", "-Werror",
+             "-fsanitize=undefined", "-fno-sanitize-recover=all"]
+    src = str(package_file("_kernels", "biquad.c"))
+    build = subprocess.run([cc, *flags, str(tmp_path / "h.c"), src, "-o", str(exe)], capture_output=True, text=True)
+    if build.returncode != 0 and "sanitize" in build.stderr:
+        pytest.skip(f"{cc} has no UBSan runtime: {build.stderr.strip()[:200]}")
+    assert build.returncode == 0, build.stderr
+    run = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0 and run.stderr == "", run.stderr
+    got = [list(map(int, line.split())) for line in run.stdout.splitlines()]
+    i64min, i64max = -(1 << 63), (1 << 63) - 1
+    x = np.array([i64min, i64max, Q31_MIN, Q31_MAX, -1, 1, i64min, 0, i64max, -5, 7, i64min],
+                 dtype=np.int64).reshape(6, 2)
+    coeff_sets = [(i64min, i64max, i64min, i64max, i64min), (Q31_MIN,) * 5,
+                  (Q31_MAX, -1, Q31_MAX, Q31_MIN, Q31_MAX)]
+    state = np.array([i64min, i64max, i64max, i64min, i64min, i64min, i64max, -1], dtype=np.int64).reshape(4, 2)
+    want = []
+    with np.errstate(all="ignore"):
+        for coeffs in coeff_sets:
+            for ps in (0, 10, 20, 30):
+                y, st = filter_q31_python(x, BiquadQ31(*coeffs, post_shift=ps), tuple(state))
+                want.append([int(v) for v in y.ravel()] + [int(v) for s in st for v in np.asarray(s).ravel()])
+    assert got == want
