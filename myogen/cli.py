@@ -459,13 +459,27 @@ def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
 @click.option("--k-sweep", is_flag=True,
               help="Also sweep kNN accuracy over every k (one sort per query) for every weighting; "
                    "summary printed, curves in --json.")
+@click.option("--train", "train_sources", multiple=True, type=click.Path(path_type=Path),
+              help="Across sessions: train on this source (repeatable: several are combined, like SOURCES) "
+                   "and score every --test source. Not with SOURCES.")
+@click.option("--test", "test_sources", multiple=True, type=click.Path(path_type=Path),
+              help="Across sessions: a source to score the --train model on (repeatable; each is scored on its "
+                   "own, then averaged). It must have the training data's gestures and sample rate.")
 @user_errors
-def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weighting, k_sweep, **kw):
+def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weighting, k_sweep, train_sources,
+             test_sources, **kw):
     """Leave-one-repetition-out cross-validation of several methods on SOURCES.
 
     Reduction and the rest gate are fitted on the training folds only. The
     accuracy is that of the whole configured pipeline, rest gate included
     (--gain 0 to disable); the table also shows it without the gate.
+
+    \b
+    Across sessions (--train SOURCE --test SOURCE [--test SOURCE ...]): each
+    method is trained on all of the --train data and scored on every --test
+    source's settled frames at the feature rate: accuracy, balanced
+    accuracy, false activations on rest, accuracy on gesture frames and the
+    confusion matrix (rows = true gesture), per test source and on average.
     """
     from .pipeline import evaluate as run_evaluation
     from .pipeline import extract_features
@@ -475,6 +489,10 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     config.k, config.weighting = k, weighting
     config.check()
     method_list = tuple(m.strip() for m in methods.split(",") if m.strip())
+    if train_sources or test_sources:
+        _check_across_usage(sources, train_sources, test_sources, k_sweep)
+        return _evaluate_across(train_sources, test_sources, config, method_list, json_path, force, fmt,
+                                gestures, progress)
     if json_path is not None:
         from .importers import demo_path
 
@@ -502,6 +520,80 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     if json_path is not None:
         json_out.write(json.dumps(result, indent=1, sort_keys=True) + "\n")
         progress(f"wrote {json_path}")
+
+
+def _check_across_usage(sources, train_sources, test_sources, k_sweep) -> None:
+    if test_sources and not train_sources:
+        raise ParameterError("--test needs --train: the source(s) to train the model on")
+    if train_sources and not test_sources:
+        raise ParameterError("--train needs at least one --test: the source(s) to score the model on")
+    if sources:
+        raise ParameterError(f"SOURCES ({', '.join(map(str, sources))}) and --train cannot be combined: give "
+                             "the training data with --train (repeatable), or evaluate SOURCES alone")
+    if k_sweep:
+        raise ParameterError("--k-sweep is for the cross-validation of SOURCES, not for --train/--test")
+
+
+def _evaluate_across(train_sources, test_sources, config, method_list, json_path, force, fmt, gestures,
+                     progress) -> None:
+    """evaluate --train/--test: load, run :func:`myogen.cross_session.evaluate_across_sessions`, print."""
+    from .cross_session import evaluate_across_sessions
+
+    if json_path is not None:
+        inputs = [("the --train source", p) for p in train_sources] + [("the --test source", p) for p in test_sources]
+        json_out = _staged_file(json_path, force, "--json", inputs)
+    progress("training data")
+    train_rec, train_paths = _load(train_sources, fmt, gestures, progress)
+    tests = []
+    for path in test_sources:
+        progress(f"test source {path}")
+        tests.append((str(path), *_load([path], fmt, gestures, progress)))
+    t0 = time.monotonic()
+    result = evaluate_across_sessions(train_rec, [(name, rec) for name, rec, _ in tests], config, method_list,
+                                      progress=progress)
+    result["seconds"] = round(time.monotonic() - t0, 3)
+    # sources are recorded by their own names (never the folders above them), like evaluate's provenance
+    result["test_sources"] = [_source_name(name) for name, _, _ in tests]
+    for r in result["methods"].values():
+        for entry, name in zip(r["sessions"], result["test_sources"]):
+            entry["source"] = name
+    result["provenance"] = {"train": _provenance(train_rec, train_paths),
+                            "test": [_provenance(rec, paths) for _, rec, paths in tests]}
+    result["myogen_version"] = __version__
+    progress.close()
+    click.echo(_across_table(result))
+    if json_path is not None:
+        json_out.write(json.dumps(result, indent=1, sort_keys=True) + "\n")
+        progress(f"wrote {json_path}")
+
+
+def _across_table(result: dict) -> str:
+    """The figures per method and test source (and their mean), then each confusion matrix."""
+    names = result["test_sources"]
+    prov = result["provenance"]["train"]
+    width = max([len(n) for n in names] + [len("mean")]) + 2
+    cols = [("accuracy", "accuracy"), ("balanced_accuracy", "balanced"), ("false_activation", "false act."),
+            ("gesture_accuracy", "gesture")]
+    lines = [f"trained on {', '.join(prov['sources'])} ({result['frames']} frames); scored on the settled frames "
+             f"at {result['parameters']['feature_rate']:g} Hz of each test source",
+             f"{'method':<10}{'test source':<{width}}" + "".join(f"{h:>12}" for _, h in cols)]
+    for method, r in result["methods"].items():
+        rows = [(s["source"], s) for s in r["sessions"]] + ([("mean", r)] if len(names) > 1 else [])
+        for label, fig in rows:
+            lines.append(f"{method:<10}{label:<{width}}" + "".join(f"{_pct(fig.get(key)):>12}" for key, _ in cols))
+    # confusion columns are numbered like the rows (gesture names can be 32 characters wide)
+    gestures = result["gestures"]
+    labels = [f"{i} {g}" for i, g in enumerate(gestures)]
+    g_width = max(len(lb) for lb in labels) + 2
+    for method, r in result["methods"].items():
+        for s in r["sessions"]:
+            c_width = max(len(str(v)) for row in s["confusion"] for v in row) + 2
+            lines.append(f"\n{method} on {s['source']}: confusion, {s['frames']} frames (rows = true gesture, "
+                         "columns = predicted, numbered as the rows)")
+            lines.append(" " * g_width + "".join(f"{i:>{c_width}}" for i in range(len(gestures))))
+            for lb, row in zip(labels, s["confusion"]):
+                lines.append(f"{lb:<{g_width}}" + "".join(f"{v:>{c_width}}" for v in row))
+    return "\n".join(lines)
 
 
 def _fixed_model_for(model_dir: Path):

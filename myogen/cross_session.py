@@ -22,21 +22,30 @@ A *rule* is any callable ``fit(features) -> predictor`` whose predictor has
 frame). :func:`paper_rule` is the deployed one (1-NN over the configured
 prototypes, then the ``g * t0`` rest gate); :mod:`myogen.decision` adds the
 learned ones.
+
+:func:`evaluate_across_sessions` is ``myogen evaluate --train ... --test ...``:
+each of evaluate's methods (:func:`method_rule`) trained on all of the
+training data with the configured rest decision, scored on every test
+source.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Protocol, Sequence
 
 import numpy as np
 
+from .baselines import RFFRidgeClassifier, RidgeClassifier
 from .crossval import leave_one_repetition_out
-from .errors import DataError
-from .knn import nearest_index
+from .decision import DecisionConfig, DecisionModel, fit_decision
+from .envelope import LowpassDesign
+from .errors import DataError, ParameterError
+from .knn import KNNClassifier, mahalanobis_map, nearest_index
 from .metrics import balanced_accuracy, confusion_matrix, false_activation, gesture_accuracy
 from .normalization import normalize
-from .pipeline import Features, TrainingConfig, compute_envelope, extract_features, fit_prototypes
+from .pipeline import (METHODS, REDUCTION_OF_METHOD, Features, TrainingConfig, compute_envelope, extract_features,
+                       feature_step, fit_prototypes)
 from .proportional import RestGate, magnitude
 from .recording import Recording, settle_mask
 from .smoothing import majority_vote
@@ -231,19 +240,192 @@ def cross_session(train: Session, tests: Sequence[Session], rule: Rule, smooth: 
                   predictor: Predictor | None = None) -> dict:
     """Fit ``rule`` on all of ``train`` (or use ``predictor``), score every test session.
 
-    Returns the mean of each figure over the test sessions, one entry per
-    session (``sessions``) and the summed confusion (rows = true, in the
-    training source's gesture order).
+    Returns :func:`score_sessions`'s figures and the training source's name (``train``).
     """
     if not tests:
         raise DataError("cross-session evaluation needs at least one test source")
-    gestures = train.gestures
     model = predictor if predictor is not None else rule(train.features)
+    return {**score_sessions(model, tests, train.gestures, smooth), "train": train.name}
+
+
+def score_sessions(model: Predictor, tests: Sequence[Session], gestures: tuple[str, ...],
+                   smooth: int = 1) -> dict:
+    """Score ``model`` on every test session.
+
+    Returns the mean of each figure over the test sessions, one entry per
+    session (``sessions``: its figures, scored ``frames`` and ``confusion``)
+    and the confusion summed over them (rows = true, in ``gestures``' order).
+    """
+    if not tests:
+        raise DataError("cross-session evaluation needs at least one test source")
     n = len(gestures)
     confusion = np.zeros((n, n), dtype=np.int64)
     per = []
     for sess in tests:
         fig, conf = score_session(model, sess, gestures, smooth)
         confusion += conf
-        per.append({"source": sess.name, **fig})
-    return {**mean_scores(per), "sessions": per, "confusion": confusion.tolist(), "train": train.name}
+        per.append({"source": sess.name, **fig, "frames": int(conf.sum()), "confusion": conf.tolist()})
+    return {**mean_scores(per), "sessions": per, "confusion": confusion.tolist()}
+
+
+# -- `myogen evaluate --train ... --test ...` ---------------------------------------------
+def fit_rest_decision(feats: Features, config: TrainingConfig, reduction: str) -> DecisionModel:
+    """The configured rest decision and its prototypes, fitted on all of ``feats``.
+
+    The one place the cross-session evaluation fits a rest decision. Until
+    TrainingConfig carries the learned rule (--rule, --max-false-activation,
+    --rest-prototypes), the configured decision is the paper's ``--gain``
+    gate with one prototype per gesture as configured, which
+    :func:`myogen.decision.fit_decision` reproduces with rule "gain";
+    then this becomes ``DecisionConfig(rule=config.rule, ...)``.
+    """
+    return fit_decision(feats, replace(config, reduction=reduction), DecisionConfig(rule="gain", rest_prototypes=1))
+
+
+@dataclass(frozen=True)
+class MethodPredictor:
+    """One of evaluate's methods: its classifier's winner, then the rest decision's thresholds."""
+
+    classify: Callable[[np.ndarray], np.ndarray]  # normalised features -> gesture indices
+    thresholds: np.ndarray  # per gesture, raw magnitude units (the rest gesture's is 0)
+    rest_index: int | None
+    normalization: str = "none"
+
+    def predict(self, envelope: np.ndarray) -> np.ndarray:
+        env = np.asarray(envelope, dtype=np.float64)
+        out = np.asarray(self.classify(normalize(env, self.normalization)), dtype=np.int64)
+        if self.rest_index is not None:
+            out[magnitude(env) < self.thresholds[out]] = self.rest_index
+        return out
+
+
+def method_rule(method: str, config: TrainingConfig) -> Rule:
+    """``method`` (one of :data:`myogen.pipeline.METHODS`) as :func:`myogen.pipeline.evaluate` runs it.
+
+    The 1-NN methods search their own prototypes (knn: every training
+    frame, with --k and --weighting) with --metric; rr and rr-rff are the
+    regression baselines. Every method then applies the configured rest
+    decision (:func:`fit_rest_decision`; for rr and rr-rff the one fitted
+    with the configured --reduction), like evaluate's gate on every method.
+    """
+    if method not in METHODS:
+        raise ParameterError(f"--methods: unknown method {method!r} (choose from {', '.join(METHODS)})")
+
+    def fit(feats: Features) -> MethodPredictor:
+        rest = feats.rest_index
+        decision = fit_rest_decision(feats, config, REDUCTION_OF_METHOD.get(method, config.reduction))
+        if method in REDUCTION_OF_METHOD:
+            k = config.k if method == "knn" else 1
+            protos, labels = decision.prototypes, decision.prototype_labels
+            if config.metric == "mahalanobis":
+                # the covariance of the training data, not of the few prototypes (as evaluate does)
+                _, whiten = mahalanobis_map(normalize(feats.envelope, config.normalize))
+                clf = KNNClassifier(k=k, metric="euclidean", weighting=config.weighting).fit(protos @ whiten, labels)
+                classify = lambda x: clf.predict(x @ whiten)  # noqa: E731
+            else:
+                clf = KNNClassifier(k=k, metric=config.metric, weighting=config.weighting).fit(protos, labels)
+                classify = clf.predict
+        else:
+            if method == "rr":
+                clf = RidgeClassifier(alpha=config.rr_alpha, rest_class=rest)
+            else:
+                clf = RFFRidgeClassifier(n_components=config.rff_components, alpha=config.rff_alpha,
+                                         rest_class=rest, seed=config.seed)
+            clf.fit(normalize(feats.envelope, config.normalize), feats.labels)
+            classify = clf.predict
+        return MethodPredictor(classify, np.asarray(decision.thresholds, dtype=np.float64), rest, config.normalize)
+
+    return fit
+
+
+def load_test_session(rec: Recording, config: TrainingConfig, name: str) -> Session:
+    """A source to score: its full-rate stream and settled frames (nothing is fitted on it).
+
+    Unlike :func:`load_session` it skips the training checks (prototype
+    shares, reduction cost): only that every gesture has settled frames.
+    """
+    design = LowpassDesign(sample_rate=rec.sample_rate, cutoff_hz=config.cutoff_hz)
+    env = compute_envelope(rec, design, config.envelope)
+    thin = (np.arange(rec.n_frames) % feature_step(rec.sample_rate, config.feature_rate)) == 0
+    settled = settle_mask(rec, config.settle)[thin]
+    stream = Stream(env[thin], rec.labels[thin], rec.repetitions[thin], rec.segments[thin], settled)
+    counts = np.bincount(stream.labels[settled], minlength=len(rec.gestures))
+    for g, c in zip(rec.gestures, counts):
+        if c == 0:
+            raise DataError(f"test source {name}: gesture {g!r} has no frames to score after the "
+                            f"--settle {config.settle:g} s trim at --feature-rate {config.feature_rate:g} Hz")
+    feats = Features(stream.envelope[settled], stream.labels[settled], stream.repetitions[settled], rec.gestures,
+                     design, rec.n_frames)
+    return Session(name, feats, stream)
+
+
+def check_test_source(train: Recording, test: Recording, name: str) -> None:
+    """Refuse a test source the trained model cannot be scored on: another rate, other gestures.
+
+    Gestures are matched by name; a test source must have exactly the
+    training data's gestures (in any order). Extra gestures are refused
+    rather than dropped: the model would call them something, and which
+    gestures are compared should be the user's choice (--gestures).
+    """
+    if test.sample_rate != train.sample_rate:
+        raise DataError(f"test source {name} is recorded at {test.sample_rate:g} Hz but the training data at "
+                        f"{train.sample_rate:g} Hz; the model's filter is designed for one rate")
+    missing = [g for g in train.gestures if g not in test.gestures]
+    if missing:
+        raise DataError(f"test source {name} lacks {_listed(missing)}, which the training data has")
+    extra = [g for g in test.gestures if g not in train.gestures]
+    if extra:
+        raise DataError(f"test source {name} has {_listed(extra)}, which the training data has not "
+                        "(choose the shared gestures with --gestures)")
+
+
+def _listed(gestures: Sequence[str]) -> str:
+    return ("gesture " if len(gestures) == 1 else "gestures ") + ", ".join(repr(g) for g in gestures)
+
+
+def evaluate_across_sessions(train: Recording, tests: Sequence[tuple[str, Recording]], config: TrainingConfig,
+                             methods: Sequence[str] = METHODS, progress: Callable[[str], None] | None = None) -> dict:
+    """Train each method on all of ``train``; score every ``(name, recording)`` test source.
+
+    Scoring uses the settled frames at the feature rate (decided on the
+    full stream, as the device would). Per method: the mean over the test
+    sources of ``accuracy``, ``balanced_accuracy``, ``false_activation``
+    (rest frames predicted as a gesture) and ``gesture_accuracy`` (gesture
+    frames predicted right), the ``confusion`` summed over them (rows =
+    true gesture, in the training data's gesture order) and one entry per
+    source under ``sessions``. Everything is checked before any fitting.
+    """
+    say = progress or (lambda message: None)
+    config.check()
+    for m in methods:
+        if m not in METHODS:
+            raise ParameterError(f"--methods: unknown method {m!r} (choose from {', '.join(METHODS)})")
+    if not methods:
+        raise ParameterError("--methods names no method")
+    if not tests:
+        raise DataError("cross-session evaluation needs at least one test source")
+    for name, rec in tests:
+        check_test_source(train, rec, name)
+    feats = extract_features(train, config)
+    if "knn" in methods and config.k > len(feats.labels):
+        raise ParameterError(f"--k {config.k} is more than the {len(feats.labels)} training frames")
+    reductions = {REDUCTION_OF_METHOD.get(m, config.reduction) for m in methods} - {"none"}
+    for kind in sorted(reductions):
+        config.check_cost(len(feats.labels), len(feats.gestures), kind)
+    sessions = []
+    for i, (name, rec) in enumerate(tests):
+        say(f"envelope of test source {name} {i + 1}/{len(tests)}")
+        sessions.append(load_test_session(rec, config, name))
+    results = {}
+    for i, method in enumerate(methods):
+        say(f"{method}: training on {len(feats.labels)} frames, scoring {len(tests)} test source(s) "
+            f"{i + 1}/{len(methods)}")
+        results[method] = score_sessions(method_rule(method, config)(feats), sessions, feats.gestures)
+    return {
+        "mode": "cross_session",
+        "methods": results,
+        "gestures": list(feats.gestures),
+        "frames": int(len(feats.labels)),
+        "test_sources": [name for name, _ in tests],
+        "parameters": config.to_dict(),
+    }
