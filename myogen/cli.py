@@ -479,7 +479,11 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     method is trained on all of the --train data and scored on every --test
     source's settled frames at the feature rate: accuracy, balanced
     accuracy, false activations on rest, accuracy on gesture frames and the
-    confusion matrix (rows = true gesture), per test source and on average.
+    confusion matrix (rows = true gesture), per test source and on average
+    (the mean over the test sources; the confusion summed). A test source
+    must have the training data's sample rate and gestures, in any order:
+    one with extra gestures is refused (pick the shared ones with
+    --gestures).
     """
     from .pipeline import evaluate as run_evaluation
     from .pipeline import extract_features
