@@ -1,4 +1,4 @@
-"""Within- and cross-session scoring (myogen.cross_session) and decision smoothing."""
+"""Within- and cross-session scoring (myogen.cross_session), decision smoothing, and `evaluate --train/--test`."""
 
 from __future__ import annotations
 
