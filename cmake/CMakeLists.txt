@@ -1,4 +1,17 @@
-# myogen firmware images: the generated predictor + firmware/core + one board.
+# myogen's CMake project: the library targets, and the firmware images.
+#
+# In your own project (see firmware/README.md, examples/cmake-user-project/):
+#
+#   set(MYOGEN_GENERATED_DIR ${CMAKE_CURRENT_SOURCE_DIR}/model/generated)
+#   add_subdirectory(<output of `myogen cmake-dir`> myogen)   # or: find_package(myogen)
+#   target_link_libraries(app PRIVATE myogen::predictor)      # or myogen::app
+#
+# defines only the targets (myogen-targets.cmake): myogen::predictor (the
+# generated C) and myogen::app (firmware/core's main loop and board
+# interface), with your compiler and flags.
+#
+# Built on its own, it makes myogen's images: the generated predictor +
+# firmware/core + one board.
 #
 #   cmake -S <this dir> -B build \
 #         -DCMAKE_TOOLCHAIN_FILE=<this dir>/arm-none-eabi.cmake \
@@ -13,11 +26,24 @@
 #   qemu: myogen-qemu.elf .bin .map, myogen-qemu.size.txt
 # plus one .su (-fstack-usage) and .ci (-fcallgraph-info) file per object.
 #
-# The generated predictor and firmware/core/app.c are compiled once, as the
-# object library myogen_core, with the same flags whatever the board; only
-# the board's own startup and driver files see board-specific definitions.
+# The generated predictor and firmware/core/app.c (the targets
+# myogen_predictor and myogen_app) are compiled with the same flags whatever
+# the board; only the board's own startup and driver files see
+# board-specific definitions.
 cmake_minimum_required(VERSION 3.20)
 
+# ---- inside a project's add_subdirectory: the targets only ------------------------
+if(NOT CMAKE_SOURCE_DIR STREQUAL CMAKE_CURRENT_SOURCE_DIR)
+  # the generated code is C, whatever languages the project enabled
+  get_property(_myogen_languages GLOBAL PROPERTY ENABLED_LANGUAGES)
+  if(NOT "C" IN_LIST _myogen_languages)
+    enable_language(C)
+  endif()
+  include("${CMAKE_CURRENT_LIST_DIR}/myogen-targets.cmake")
+  return()
+endif()
+
+# ---- on its own: myogen's firmware images -----------------------------------------
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
   set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
 endif()
@@ -29,12 +55,10 @@ if(NOT CMAKE_C_COMPILER_ID STREQUAL "GNU" OR NOT CMAKE_SYSTEM_PROCESSOR STREQUAL
     "-DCMAKE_TOOLCHAIN_FILE=${CMAKE_CURRENT_LIST_DIR}/arm-none-eabi.cmake")
 endif()
 
-# ---- options -----------------------------------------------------------------
-set(MYOGEN_GENERATED_DIR "" CACHE PATH "Generated directory (myogen.h, myogen_model.h, myogen.c)")
+# ---- options (MYOGEN_GENERATED_DIR, MYOGEN_FIRMWARE_DIR, MYOGEN_EXTRA_DEFINES and
+# MYOGEN_WERROR are declared with the targets, in myogen-targets.cmake) ----------------
 set(MYOGEN_BOARD "mk22" CACHE STRING "Target board: mk22 or qemu")
 set_property(CACHE MYOGEN_BOARD PROPERTY STRINGS mk22 qemu)
-get_filename_component(_fw_default "${CMAKE_CURRENT_LIST_DIR}/../firmware" ABSOLUTE)
-set(MYOGEN_FIRMWARE_DIR "${_fw_default}" CACHE PATH "myogen's firmware/ directory")
 set(MYOGEN_SYSTEM_CORE_CLOCK "20971520" CACHE STRING
     "MK22 core clock in Hz that SysTick counts (reset default: FLL, ~20.97 MHz)")
 set(MYOGEN_FCF_FOPT "0xFF" CACHE STRING "MK22 Flash Configuration Field FOPT byte (0x40D)")
@@ -43,36 +67,15 @@ set(MYOGEN_FCF_FOPT "0xFF" CACHE STRING "MK22 Flash Configuration Field FOPT byt
 set(MYOGEN_FCF_FSEC "0xFE" CACHE STRING "MK22 FSEC byte (0x40C). DANGEROUS: keep 0xFE")
 set(MYOGEN_OPT "" CACHE STRING
     "Optimisation flag for every source, replacing the build type's (-O0, -O1, -O2, -O3, -Os, -Og; empty: the build type's)")
-set(MYOGEN_EXTRA_DEFINES "" CACHE STRING
-    "Extra preprocessor definitions for every source, a ;-list of NAME or NAME=VALUE (e.g. MYOGEN_PORTABLE)")
 set(MYOGEN_USER_SOURCES "" CACHE STRING
     "Your own C files (board drivers, application code) added to the image; their warnings are not fatal")
 
 if(NOT MYOGEN_BOARD MATCHES "^(mk22|qemu)$")
   message(FATAL_ERROR "MYOGEN_BOARD must be mk22 or qemu, not '${MYOGEN_BOARD}'")
 endif()
-if(NOT MYOGEN_GENERATED_DIR)
-  message(FATAL_ERROR "set -DMYOGEN_GENERATED_DIR=<directory made by myogen's code generator>")
-endif()
-get_filename_component(MYOGEN_GENERATED_DIR "${MYOGEN_GENERATED_DIR}" ABSOLUTE)
-foreach(_f myogen.h myogen_model.h myogen.c)
-  if(NOT EXISTS "${MYOGEN_GENERATED_DIR}/${_f}")
-    message(FATAL_ERROR "${MYOGEN_GENERATED_DIR} has no ${_f}: not a myogen generated directory")
-  endif()
-endforeach()
-
 if(MYOGEN_OPT AND NOT MYOGEN_OPT MATCHES "^-O[0123sg]?$")
   message(FATAL_ERROR "MYOGEN_OPT must be one of -O0 -O1 -O2 -O3 -Os -Og, not '${MYOGEN_OPT}'")
 endif()
-foreach(_d IN LISTS MYOGEN_EXTRA_DEFINES)
-  if(NOT _d MATCHES "^[A-Za-z_][A-Za-z0-9_]*(=.*)?$")
-    message(FATAL_ERROR "MYOGEN_EXTRA_DEFINES: '${_d}' is not NAME or NAME=VALUE")
-  endif()
-endforeach()
-
-set(FW "${MYOGEN_FIRMWARE_DIR}")
-set(BOARD_DIR "${FW}/boards/${MYOGEN_BOARD}")
-set(IMAGE "myogen-${MYOGEN_BOARD}")
 
 # ---- flags -------------------------------------------------------------------
 # -O2 for Release (CMake's default would be -O3); debug info never reaches the
@@ -91,40 +94,37 @@ set(CMAKE_C_STANDARD_REQUIRED ON)
 set(CMAKE_C_EXTENSIONS OFF)
 set(CMAKE_EXPORT_COMPILE_COMMANDS ON) # compile_commands.json: lets tests compare the boards' core flags
 
+# ---- the predictor and the main loop: identical for every board -------------------
+# Warnings: the generated predictor and firmware/core (myogen-targets.cmake)
+# and the board ports are compiled with every warning an error (the generated
+# code must never build with a warning: one is a sign of a constant that does
+# not fit its type). MYOGEN_USER_SOURCES get the same warnings, not fatal.
+set(MYOGEN_WERROR ON) # a normal variable: the images ignore -DMYOGEN_WERROR=OFF
+include("${CMAKE_CURRENT_LIST_DIR}/myogen-targets.cmake")
 set(MYOGEN_COMMON_OPTIONS -g -fno-common -fcallgraph-info=su)
-# Warnings: the generated predictor, firmware/core and the board ports are
-# compiled with every warning an error (the generated code must never build
-# with a warning: one is a sign of a constant that does not fit its type).
-# MYOGEN_USER_SOURCES get the same warnings, not fatal.
-set(MYOGEN_WARNINGS -Wall -Wextra -Wconversion)
-set(MYOGEN_STRICT_WARNINGS ${MYOGEN_WARNINGS} -Werror)
+target_compile_options(myogen_predictor PRIVATE ${MYOGEN_COMMON_OPTIONS})
+target_compile_options(myogen_app PRIVATE ${MYOGEN_COMMON_OPTIONS})
 
-# ---- the predictor core: identical for every board -----------------------------
-add_library(myogen_core OBJECT
-  "${MYOGEN_GENERATED_DIR}/myogen.c"
-  "${FW}/core/app.c")
-target_include_directories(myogen_core PUBLIC "${MYOGEN_GENERATED_DIR}" "${FW}/core")
-target_compile_options(myogen_core PRIVATE ${MYOGEN_COMMON_OPTIONS} ${MYOGEN_STRICT_WARNINGS})
-target_compile_definitions(myogen_core PRIVATE ${MYOGEN_EXTRA_DEFINES})
+set(FW "${MYOGEN_FIRMWARE_DIR}")
+set(BOARD_DIR "${FW}/boards/${MYOGEN_BOARD}")
+set(IMAGE "myogen-${MYOGEN_BOARD}")
 
 # ---- the board image -----------------------------------------------------------
 add_executable(${IMAGE}
   "${BOARD_DIR}/startup.c"
   "${BOARD_DIR}/board.c"
-  ${MYOGEN_USER_SOURCES}
-  $<TARGET_OBJECTS:myogen_core>)
-target_include_directories(${IMAGE} PRIVATE "${MYOGEN_GENERATED_DIR}" "${FW}/core")
-target_compile_options(${IMAGE} PRIVATE ${MYOGEN_COMMON_OPTIONS} ${MYOGEN_WARNINGS})
+  ${MYOGEN_USER_SOURCES})
+target_link_libraries(${IMAGE} PRIVATE myogen::app)
+target_compile_options(${IMAGE} PRIVATE ${MYOGEN_COMMON_OPTIONS} ${MYOGEN_C_WARNINGS})
 target_compile_definitions(${IMAGE} PRIVATE ${MYOGEN_EXTRA_DEFINES})
 set_source_files_properties("${BOARD_DIR}/startup.c" "${BOARD_DIR}/board.c"
   PROPERTIES COMPILE_OPTIONS "-Werror")
 set_target_properties(${IMAGE} PROPERTIES OUTPUT_NAME "${IMAGE}" SUFFIX ".elf")
+# (myogen::predictor adds -Wl,--undefined=myogen_model_id: `myogen verify` reads the ids)
 target_link_options(${IMAGE} PRIVATE
   "-T${BOARD_DIR}/${MYOGEN_BOARD}.ld"
   "-Wl,-Map=${CMAKE_BINARY_DIR}/${IMAGE}.map,--cref"
-  "-Wl,--print-memory-usage"
-  # the model ids (myogen.c) are read by `myogen verify`, not by code: keep them
-  "-Wl,--undefined=myogen_model_id")
+  "-Wl,--print-memory-usage")
 set_property(TARGET ${IMAGE} APPEND PROPERTY LINK_DEPENDS "${BOARD_DIR}/${MYOGEN_BOARD}.ld")
 
 if(MYOGEN_BOARD STREQUAL "mk22")

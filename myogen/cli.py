@@ -653,6 +653,30 @@ def verify(model_dir, source, fmt, no_qemu, json_out, quiet):
     sys.exit(1 if mismatches else 0)
 
 
+@main.command("cmake-dir")
+def cmake_dir():
+    """Print the path of myogen's CMake files.
+
+    Use it as -Dmyogen_DIR=$(myogen cmake-dir) for find_package(myogen), or
+    add_subdirectory it; then link myogen::predictor or myogen::app.
+    """
+    from .resources import data_dir
+
+    click.echo(data_dir("cmake"))
+
+
+@main.command("include-dir")
+def include_dir():
+    """Print the path of the board interface headers (board.h, record.h).
+
+    The predictor's own headers (myogen.h, myogen_model.h) are in the
+    generated directory.
+    """
+    from .resources import data_dir
+
+    click.echo(data_dir("firmware") / "core")
+
+
 def _compare(reference: np.ndarray, other: np.ndarray) -> dict:
     n = min(len(reference), len(other))
     bad = np.flatnonzero(reference[:n] != other[:n])
