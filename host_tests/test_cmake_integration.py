@@ -155,6 +155,30 @@ def test_configure_refuses_a_missing_or_foreign_generated_dir(mode, cmake_dir, m
         assert "CMake Error" in text and message in text, done.stderr
 
 
+@needs_native
+@pytest.mark.parametrize("mode", MODES)
+def test_settings_given_as_normal_variables(mode, model, cmake_dir, tmp_path):
+    """set() before find_package/add_subdirectory works: a relative MYOGEN_GENERATED_DIR is taken from
+    the project's top-level directory, and MYOGEN_EXTRA_DEFINES reaches the generated code only."""
+    project = tmp_path / "project"
+    shutil.copytree(model / "generated", project / "model" / "generated")
+    shutil.copy(EXAMPLE / "main.c", project)
+    get = "find_package(myogen REQUIRED)" if mode == "find_package" else f'add_subdirectory("{cmake_dir}" myogen)'
+    (project / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.20)\nproject(mine LANGUAGES C)\n"
+        "set(MYOGEN_GENERATED_DIR model/generated)\nset(MYOGEN_EXTRA_DEFINES MYOGEN_PORTABLE)\n"
+        f"{get}\nadd_executable(example main.c)\ntarget_link_libraries(example PRIVATE myogen::predictor)\n")
+    build = tmp_path / "build"
+    done = _run(["cmake", "-S", project, "-B", build, f"-Dmyogen_DIR={cmake_dir}", "-DCMAKE_C_COMPILER=gcc",
+                 "-DCMAKE_EXPORT_COMPILE_COMMANDS=ON"], cwd=tmp_path)
+    assert done.returncode == 0, done.stdout + done.stderr
+    made = _run(["cmake", "--build", build])
+    assert made.returncode == 0, made.stdout + made.stderr
+    flags = compile_flags(build)
+    assert f"-I{project / 'model' / 'generated'}" in flags["main.c"]
+    assert "-DMYOGEN_PORTABLE" in flags["myogen.c"] and "-DMYOGEN_PORTABLE" not in flags["main.c"]
+
+
 @needs_build
 def test_readme_by_hand_build_runs_as_written(model, tmp_path):
     """firmware/README.md's cmake commands, run from a directory of one's own."""
