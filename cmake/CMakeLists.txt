@@ -99,11 +99,11 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON) # compile_commands.json: lets tests compar
 # and the board ports are compiled with every warning an error (the generated
 # code must never build with a warning: one is a sign of a constant that does
 # not fit its type). MYOGEN_USER_SOURCES get the same warnings, not fatal.
-set(MYOGEN_WERROR ON) # a normal variable: the images ignore -DMYOGEN_WERROR=OFF
 include("${CMAKE_CURRENT_LIST_DIR}/myogen-targets.cmake")
 set(MYOGEN_COMMON_OPTIONS -g -fno-common -fcallgraph-info=su)
-target_compile_options(myogen_predictor PRIVATE ${MYOGEN_COMMON_OPTIONS})
-target_compile_options(myogen_app PRIVATE ${MYOGEN_COMMON_OPTIONS})
+# -Werror whatever MYOGEN_WERROR says (CMake drops the repeated flag)
+target_compile_options(myogen_predictor PRIVATE ${MYOGEN_COMMON_OPTIONS} -Werror)
+target_compile_options(myogen_app PRIVATE ${MYOGEN_COMMON_OPTIONS} -Werror)
 
 set(FW "${MYOGEN_FIRMWARE_DIR}")
 set(BOARD_DIR "${FW}/boards/${MYOGEN_BOARD}")

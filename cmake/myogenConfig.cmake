@@ -14,4 +14,5 @@ if(NOT "C" IN_LIST _myogen_languages)
   enable_language(C)
 endif()
 include("${CMAKE_CURRENT_LIST_DIR}/myogen-targets.cmake")
+# For projects that do not use the targets: where the headers are.
 set(myogen_INCLUDE_DIRS "${MYOGEN_GENERATED_DIR}" "${MYOGEN_FIRMWARE_DIR}/core")
