@@ -8,6 +8,7 @@
 #
 # The targets are built from source with the project's own compiler and
 # flags (see myogen-targets.cmake); nothing is installed or prebuilt.
+
 # the generated code is C, whatever languages the project enabled
 get_property(_myogen_languages GLOBAL PROPERTY ENABLED_LANGUAGES)
 if(NOT "C" IN_LIST _myogen_languages)

@@ -179,6 +179,51 @@ def test_settings_given_as_normal_variables(mode, model, cmake_dir, tmp_path):
     assert "-DMYOGEN_PORTABLE" in flags["myogen.c"] and "-DMYOGEN_PORTABLE" not in flags["main.c"]
 
 
+# A host "board" of one's own for myogen::app: frames from stdin, results on stdout.
+HOST_BOARD = r"""
+#include <stdio.h>
+#include <stdlib.h>
+#include "board.h"
+int board_init(void) { return 0; }
+void board_wait_frame_tick(void) {}
+int board_read_frame(int8_t emg[MYOGEN_CHANNELS])
+{
+    size_t got = fread(emg, 1, MYOGEN_CHANNELS, stdin);
+    return got == MYOGEN_CHANNELS ? 1 : (got == 0 && feof(stdin)) ? 0 : -1;
+}
+int board_write_result(const myogen_result_t *r)
+{
+    return printf("%u %u %u %ld\n", (unsigned)r->gesture, (unsigned)r->scale_q15, (unsigned)r->prototype,
+                  (long)r->magnitude) < 0 ? -1 : 0;
+}
+void board_exit(int code) { fflush(stdout); exit(code); }
+"""
+
+
+@needs_native
+def test_app_target_runs_with_a_board_of_ones_own(model, frames, cmake_dir, tmp_path):
+    """myogen::app brings main and the loop; the project brings only its board."""
+    project = tmp_path / "project"
+    project.mkdir()
+    (project / "my_board.c").write_text(HOST_BOARD)
+    (project / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.20)\nproject(mine LANGUAGES C)\nfind_package(myogen REQUIRED)\n"
+        "add_executable(fw my_board.c)\ntarget_link_libraries(fw PRIVATE myogen::app)\n")
+    build = tmp_path / "build"
+    done = _run(["cmake", "-S", project, "-B", build, f"-Dmyogen_DIR={cmake_dir}", "-DCMAKE_C_COMPILER=gcc",
+                 f"-DMYOGEN_GENERATED_DIR={model / 'generated'}", "-DCMAKE_BUILD_TYPE=Release"])
+    assert done.returncode == 0, done.stdout + done.stderr
+    made = _run(["cmake", "--build", build])
+    assert made.returncode == 0, made.stdout + made.stderr
+    part = frames[:5000]
+    ran = subprocess.run([str(build / "fw")], input=part.tobytes(), capture_output=True, timeout=300)
+    assert ran.returncode == 0, ran.stderr  # BOARD_EXIT_OK at the end of the stream
+    got = np.array([[int(v) for v in line.split()] for line in ran.stdout.decode().splitlines()], dtype=np.int64)
+    expected = predict_stream(checked_fixed_model(model), part)
+    assert got.shape == (len(part), len(FIELDS))
+    assert all((got[:, i] == expected[f].astype(np.int64)).all() for i, f in enumerate(FIELDS))
+
+
 @needs_build
 def test_readme_by_hand_build_runs_as_written(model, tmp_path):
     """firmware/README.md's cmake commands, run from a directory of one's own."""
