@@ -6,7 +6,9 @@ tree) gets ``myogen::predictor`` by ``find_package(myogen)`` with
 natively with the host gcc (no toolchain file) and run on recorded frames,
 which must give what :func:`myogen.reference.predict_stream` gives, bit for
 bit; and cross-compiled for the Cortex-M4 with the shipped toolchain file.
-The by-hand image build of firmware/README.md is run as written.
+``myogen::app`` runs, bit-exact too, in a project that brings only its
+board; CMake refuses a missing or foreign MYOGEN_GENERATED_DIR; the by-hand
+image build of firmware/README.md is run as written.
 
 Skips only when cmake, gcc or the arm toolchain is absent.
 """
