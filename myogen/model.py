@@ -67,10 +67,7 @@ class Model:
         mag = magnitude(envelope)
         x = self.features(envelope)
         nearest = nearest_prototype(x, self.prototypes, self.metric)
-        gesture = self.prototype_labels[nearest]
-        rest = self.gate.is_rest(mag)
-        if self.gate.rest_index is not None:
-            gesture = np.where(rest, self.gate.rest_index, gesture)
+        gesture, _ = self.gate.decide(mag, self.prototype_labels[nearest])
         scale = self.gate.scale(mag, gesture)
         return gesture.astype(np.int64), scale
 
