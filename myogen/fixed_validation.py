@@ -45,6 +45,7 @@ INT_RANGES = {
     "envelope_min": (INT32[0] + 1, INT32[1] - 1),  # the header asserts strict bounds
     "envelope_max": (INT32[0] + 1, INT32[1] - 1),
     "gate_sum": INT64,  # INT64_C, compared with the int64 sum of the envelopes
+    "accept_sum": INT64,  # likewise, one per gesture
     "sample_rate_hz": (1, 10000),  # the header asserts it
     "magnitude_shift": (0, 4),  # log2 of at most 16 channels
     "rest_index": (-1, 254),
@@ -170,6 +171,8 @@ def check_fixed_model(m, f: Fields) -> None:
     if m.gate_enabled and not sum_lo <= m.gate_sum <= sum_hi:
         raise f.error("gate_sum", f"is {m.gate_sum}, outside the envelope sum's range [{sum_lo}, {sum_hi}] "
                                   "that the quantiser saturates it into")
+    if m.accept_sum is not None:
+        _check_accept_sum(m, f, sum_lo, sum_hi)
     power_of_two = m.channels & (m.channels - 1) == 0
     expected_shift = m.channels.bit_length() - 1 if power_of_two else None
     if m.magnitude_shift != expected_shift:
@@ -222,6 +225,28 @@ def check_fixed_model(m, f: Fields) -> None:
     # the proportional scale: magnitude - offset in int32 (the magnitude lies within the envelope bounds)
     if m.envelope_min - m.offset_q23 < INT32[0] or m.envelope_max - m.offset_q23 > INT32[1]:
         raise f.error("offset_q23", f"{m.offset_q23} makes magnitude - offset overflow int32")
+
+
+def _check_accept_sum(m, f: Fields, sum_lo: int, sum_hi: int) -> None:
+    """The per-gesture table as the quantiser writes it: rest's entry the lowest sum, GATE_SUM its floor."""
+    n_gestures = len(m.gestures)
+    if not m.gate_enabled or m.rest_index < 0:
+        raise f.error("accept_sum", "is a per-gesture table but the gate is disabled or there is no rest gesture")
+    if len(m.accept_sum) != n_gestures:
+        raise f.error("accept_sum", f"must have {n_gestures} entries (one per gesture), got {len(m.accept_sum)}")
+    for c, a in enumerate(m.accept_sum):
+        if not sum_lo <= a <= sum_hi:
+            raise f.error(f"accept_sum[{c}]", f"is {a}, outside the envelope sum's range [{sum_lo}, {sum_hi}] "
+                                              "that the quantiser saturates it into")
+    if m.accept_sum[m.rest_index] != sum_lo:
+        raise f.error(f"accept_sum[{m.rest_index}]", f"is {m.accept_sum[m.rest_index]}, but the rest gesture's "
+                                                     f"entry is the lowest envelope sum {sum_lo}")
+    others = [a for c, a in enumerate(m.accept_sum) if c != m.rest_index]
+    if m.gate_sum != min(others):
+        raise f.error("gate_sum", f"is {m.gate_sum}, but the lowest gesture entry of accept_sum is {min(others)}")
+    if max(others) == min(others):
+        raise f.error("accept_sum", "holds one value for every gesture: the quantiser writes no table then "
+                                    "(the paper's gate, gate_sum alone)")
 
 
 #: Q31 LSB added to the float bound for the fixed-point filter's rounding.

@@ -27,6 +27,13 @@ Bounds are proved, not hoped for:
   with ``GATE_SUM``, chosen so that ``S < GATE_SUM`` is exactly the float
   pipeline's ``mean < t`` for every S; a threshold outside every possible
   sum saturates (always or never rest, noted and warned);
+* a learned rest decision (per-gesture thresholds ``t[c]``) becomes the
+  table ``ACCEPT_SUM[c]``, each entry converted like ``GATE_SUM`` (exact
+  against the float ``mean < t[c]``), and ``GATE_SUM`` is its lowest
+  non-rest entry (the floor below which the 1-NN is skipped). Rest's entry
+  is ``D E_MIN``: no sum lies below it, so a rest winner is never rejected
+  (and the C needs no test for it). When every gesture's entry is the same
+  the table is not emitted (``accept_sum`` None): the paper's gate;
 * the scale offset is proved to keep ``magnitude - OFFSET_Q23`` inside
   int32 (saturated when it lies above every magnitude: the scale is then
   always 0), every reciprocal fits uint32;
@@ -57,7 +64,7 @@ from .proportional import check_gate_parameters
 
 INT16_MIN, INT16_MAX = -32768, 32767
 INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
-INT64_MAX = (1 << 63) - 1
+INT64_MIN, INT64_MAX = -(1 << 63), (1 << 63) - 1
 UINT32_LIMIT = 1 << 32
 #: The generated header's limits (its _Static_asserts say the same).
 MAX_CHANNELS = 16
@@ -109,6 +116,14 @@ class FixedModel:
     model_hash: str
     myogen_version: str = __version__
     notes: tuple[str, ...] = ()
+    #: per gesture: a winner c is rest iff S < accept_sum[c] (rest's entry D E_MIN);
+    #: None when every gesture's entry would be gate_sum (the paper's gate: no table)
+    accept_sum: tuple[int, ...] | None = None
+
+    @property
+    def per_gesture_gate(self) -> bool:
+        """Whether the firmware tests the winner's own threshold after the 1-NN (ACCEPT_SUM table)."""
+        return self.accept_sum is not None
 
     @property
     def n_prototypes(self) -> int:
@@ -153,7 +168,7 @@ class FixedModel:
         if k is None or k < 2:
             return False
         lo, hi = self.sum_range
-        peak = max(abs(lo), abs(hi), abs(self.gate_sum))
+        peak = max(abs(lo), abs(hi), abs(self.gate_sum), *(abs(a) for a in self.accept_sum or ()))
         return peak << (32 - k) <= INT64_MAX
 
     @property
@@ -180,6 +195,9 @@ class FixedModel:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["prototypes"] = [list(p) for p in self.prototypes]
+        if self.accept_sum is None:
+            # the paper's gate: fixed_model.json (and its fingerprint in the C) as before
+            del d["accept_sum"]
         return d
 
     def to_json(self) -> str:
@@ -419,7 +437,8 @@ def _quantize(model: Model, accumulator_bits: int | None) -> FixedModel:
     s_min, s_max = d * e_min, d * e_max
     rest_index = gate.rest_index if gate.rest_index is not None else -1
     gate_sum = 0
-    if gate.enabled:
+    accept_sum = None
+    if gate.enabled and gate.thresholds is None:
         t = gate.threshold
         if not math.isfinite(t):
             raise ParameterError(
@@ -433,6 +452,8 @@ def _quantize(model: Model, accumulator_bits: int | None) -> FixedModel:
         elif gate_sum <= s_min:
             saturated.append(f"--gain {gate.gain:g}: the rest threshold {t:.6g} lies below every magnitude the "
                          "filter can produce: the rest gate never fires")
+    elif gate.enabled:
+        gate_sum, accept_sum = _accept_sums(model, s_min, s_max, saturated)
 
     # proportional scale: num = magnitude - offset must fit int32 for every magnitude in [e_min, e_max]
     offset_q23 = _q23(gate.offset, f"--offset-divisor {gate.offset_divisor!r}: the scale offset t / v")
@@ -505,4 +526,34 @@ def _quantize(model: Model, accumulator_bits: int | None) -> FixedModel:
         distance_bound=_distance_bound(model.metric, d, fmt.vmax - fmt.vmin),
         model_hash=model.content_hash(),
         notes=tuple(notes),
+        accept_sum=accept_sum,
     )
+
+
+def _accept_sums(model: Model, s_min: int, s_max: int, saturated: list[str]) -> tuple[int, tuple[int, ...] | None]:
+    """GATE_SUM and the ACCEPT_SUM table of per-gesture thresholds (None when all entries are equal).
+
+    Each entry is :func:`_gate_sum` of that gesture's threshold (exact against
+    the float ``mean < t[c]``); it is monotone in t, so the floor (the lowest
+    entry) is the conversion of the lowest threshold. Rest's entry is ``s_min``.
+    """
+    gate, d = model.gate, model.channels
+    rest = gate.rest_index
+    table = []
+    for c, (name, t) in enumerate(zip(model.gestures, gate.gesture_thresholds)):
+        if c == rest:
+            table.append(s_min)
+            continue
+        if not (math.isfinite(t) and t >= 0):
+            raise ParameterError(f"gesture {name!r}: the rest decision's threshold {t!r} is not a finite number >= 0")
+        a = _gate_sum(t, d, s_min, s_max)
+        if a > s_max:
+            saturated.append(f"gesture {name!r}: its acceptance threshold {t:.6g} lies above every magnitude the "
+                             "filter can produce: the model never outputs it")
+        table.append(a)
+    for c, a in enumerate(table):  # D E_MIN .. D E_MAX + 1 with D <= 16: proved, and checked
+        if not INT64_MIN <= a <= INT64_MAX:
+            raise ParameterError(f"gesture {model.gestures[c]!r}: the acceptance sum {a} does not fit int64")
+    others = [a for c, a in enumerate(table) if c != rest]
+    floor = min(others)  # > s_min: every threshold is >= 0 and the envelope bound's lower end is negative
+    return floor, (tuple(table) if max(others) != floor else None)

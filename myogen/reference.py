@@ -1,8 +1,9 @@
 """The reference predictor: integer numpy code that does exactly what the C does.
 
 One frame at a time the firmware runs: rectify → Q31 biquad (state kept) →
-magnitude → rest gate → feature shift → normalisation → saturation →
-1-NN over M prototypes (lowest index wins ties) → proportional scale in Q15.
+magnitude → rest gate (the floor) → feature shift → normalisation → saturation →
+1-NN over M prototypes (lowest index wins ties) → the winner's own threshold
+(a learned rest decision) → proportional scale in Q15.
 Here the filter runs step by step (vectorised over channels) and everything
 after it, which has no state, is vectorised over frames. Each operation is
 the C operation, including C's truncating division and arithmetic shifts.
@@ -122,6 +123,9 @@ class ReferencePredictor:
         prototype = best.copy()
         if m.gate_enabled:
             rest = total < m.gate_sum
+            if m.accept_sum is not None:
+                # the winner's own threshold (rest's entry is the lowest sum: a rest winner stays)
+                rest |= total < np.asarray(m.accept_sum, dtype=np.int64)[gesture]
             gesture = np.where(rest, m.rest_index, gesture)
             prototype = np.where(rest, NO_PROTOTYPE, prototype)
         num = mag - m.offset_q23
