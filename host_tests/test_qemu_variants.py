@@ -32,7 +32,12 @@ checks it, from the same predicates the template uses):
   ``low_sum_fits`` false: the carry-propagating sum) and b0 != b2 (which no
   Butterworth design gives, so the coefficient is changed by one LSB in the
   FixedModel; the reference follows it);
-* the rest gate on and off.
+* the rest gate on and off;
+* the learned rest decision (per-gesture thresholds, 4 rest prototypes:
+  ``per_gesture``, the ACCEPT_SUM test after the 1-NN) on each build, with
+  the scaled-sum gate and without, the 1-NN unrolled (M = 9..11, the demo's
+  6 gestures with 4 rest prototypes) and looped (both peels), and the 64-bit
+  accumulator; each such stream takes every branch of the decision.
 
 A few of the header layouts (channel counts, M > 16, no rest gate) are also
 built into the MK22 image, whose board code includes the header too.
@@ -61,7 +66,7 @@ from myogen.pipeline import TrainingConfig, extract_features
 from myogen.proportional import RestGate, magnitude
 from myogen.qemu import run_qemu
 from myogen.quantize import FixedModel, quantize
-from myogen.reference import predict_stream
+from myogen.reference import ReferencePredictor, predict_stream
 
 _missing_build = missing_tools(BUILD_TOOLS)
 _missing = _missing_build + missing_tools(QEMU_TOOLS)
@@ -82,6 +87,7 @@ class Variant:
     cutoff_hz: float = 1.0
     rest_gate: bool = True
     b2_delta: int = 0  # hand-made b2 != b0
+    per_gesture: bool = False  # per-gesture thresholds and 4 rest prototypes
 
     @property
     def build(self) -> str:
@@ -134,6 +140,17 @@ VARIANTS = [
     # no rest gate
     Variant("no-rest-gate", rest_gate=False),
     Variant("no-rest-gate-l2-M17", normalization="l2", prototypes=17, rest_gate=False),
+    # the learned rest decision: 4 rest prototypes, per-gesture thresholds
+    Variant("pg-euclidean-none-M9", prototypes=9, per_gesture=True),
+    Variant("pg-manhattan-l1-M10", metric="manhattan", normalization="l1", prototypes=10, per_gesture=True),
+    Variant("pg-chebyshev-max-M11", metric="chebyshev", normalization="max", prototypes=11, per_gesture=True),
+    Variant("pg-euclidean-l2-M17", normalization="l2", prototypes=17, per_gesture=True),
+    Variant("pg-euclidean-none-M18", prototypes=18, per_gesture=True),
+    Variant("pg-euclidean-none-acc64", prototypes=10, accumulator=64, per_gesture=True),
+    Variant("pg-euclidean-none-12ch", prototypes=9, channels=12, per_gesture=True),
+    Variant("pg-O0-euclidean-none", prototypes=9, opt="-O0", per_gesture=True),
+    Variant("pg-O0-euclidean-l1-5ch", normalization="l1", prototypes=9, channels=5, opt="-O0", per_gesture=True),
+    Variant("pg-portable-euclidean-none", prototypes=9, portable=True, per_gesture=True),
 ]
 
 
@@ -159,9 +176,19 @@ def variant_model(v: Variant, feats) -> Model:
     x = normalize(env, v.normalization)
     rng = np.random.default_rng(sum(map(ord, v.name)))
     gestures = len(feats.gestures)
-    rows = [rng.choice(np.flatnonzero(feats.labels == j % gestures)) for j in range(v.prototypes)]
+    labels = [j % gestures for j in range(v.prototypes)]
     rest = feats.rest_index if v.rest_gate else None
-    gate = RestGate.fit(magnitude(env), feats.labels, len(feats.gestures), rest)
+    mag = magnitude(env)
+    gate = RestGate.fit(mag, feats.labels, len(feats.gestures), rest)
+    if v.per_gesture:
+        # 4 rest prototypes first; each gesture's threshold a low quantile of its own magnitudes, spread out
+        others = [c for c in range(gestures) if c != rest]
+        labels = [rest] * 4 + [others[j % len(others)] for j in range(v.prototypes - 4)]
+        quantile = dict(zip(others, (0.02, 0.1, 0.2, 0.3, 0.4)))
+        gate = dataclasses.replace(gate, rule="per_gesture", thresholds=tuple(
+            0.0 if c == rest else float(np.quantile(mag[feats.labels == c], quantile[c]))
+            for c in range(gestures)))
+    rows = [rng.choice(np.flatnonzero(feats.labels == c)) for c in labels]
     return Model(
         gestures=feats.gestures,
         channels=v.channels,
@@ -241,6 +268,7 @@ def template_paths(v: Variant, fixed: FixedModel) -> dict:
         "c1_negative": c1 < 0,
         "b0_is_b2": b0 == b2,
         "gate": fixed.gate_enabled,
+        "per_gesture": fixed.per_gesture_gate,
     }
 
 
@@ -275,6 +303,15 @@ def required_paths() -> list[dict]:
         {"build": "asm", "b0_is_b2": False, "high_word": True},
         {"build": "asm", "b0_is_b2": False, "high_word": False},
         {"build": "asm", "gate": False, "unroll": True}, {"build": "asm", "gate": False, "unroll": False},
+        # the learned rest decision
+        {"build": "asm", "per_gesture": True, "unroll": True, "sum29": True},
+        {"build": "asm", "per_gesture": True, "unroll": False, "peel": 1},
+        {"build": "asm", "per_gesture": True, "unroll": False, "peel": 2},
+        {"build": "asm", "per_gesture": True, "sum29": False},
+        {"build": "asm", "per_gesture": True, "accumulator": 64},
+        {"build": "dsp-c", "per_gesture": True, "sum29": True},
+        {"build": "dsp-c", "per_gesture": True, "sum29": False},
+        {"build": "portable", "per_gesture": True},
     ]
     return need
 
@@ -285,7 +322,7 @@ def test_the_variants_cover_every_path(demo):
                if not any(all(t.get(k) == val for k, val in need.items()) for t in taken)]
     assert not missing, f"no variant takes {missing}"
     assert len({v.name for v in VARIANTS}) == len(VARIANTS)
-    assert len(MK22_LAYOUTS) == 8  # every name listed there is a variant
+    assert len(MK22_LAYOUTS) == 9  # every name listed there is a variant
 
 
 # ---- the runs -----------------------------------------------------------------------------
@@ -312,11 +349,19 @@ def test_variant_is_bit_exact_on_qemu(variant, demo, frames, build_tree, tmp_pat
     if fixed.gate_enabled:
         resting = expected["prototype"] == 0xFFFF
         assert resting.any() and not resting.all()
+    if fixed.per_gesture_gate:
+        # every branch: below the floor, a rest prototype wins, below the winner's own threshold, accepted
+        total = ReferencePredictor(fixed).envelope(stream).sum(axis=1)
+        rest = expected["gesture"] == fixed.rest_index
+        none = expected["prototype"] == 0xFFFF
+        assert (none & (total < fixed.gate_sum)).any() and (rest & ~none).any()
+        assert (none & (total >= fixed.gate_sum)).any() and (~rest).any()
 
 
 MK22_LAYOUTS = [v for v in VARIANTS if v.name in (
     "euclidean-none-4ch", "euclidean-l1-5ch", "manhattan-l2-12ch-M20", "chebyshev-max-16ch",
-    "chebyshev-max-M33", "euclidean-l1-acc64-M18", "no-rest-gate", "O0-euclidean-none-16ch")]
+    "chebyshev-max-M33", "euclidean-l1-acc64-M18", "no-rest-gate", "O0-euclidean-none-16ch",
+    "pg-euclidean-none-M9")]
 
 
 @needs_build
