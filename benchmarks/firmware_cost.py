@@ -7,7 +7,12 @@ Trains two models on the bundled demo recording with the ``myogen`` CLI:
 
 * (a) ``dsm7``: DSM prototype reduction to M = 7 prototypes (``--prototypes 7``);
 * (b) ``knn``: no reduction (``--reduction none``): every training sample is a
-  prototype, the nearest-neighbour search plain kNN would run on the device.
+  prototype, the nearest-neighbour search plain kNN would run on the device;
+* (c) ``pg4``: the learned rest decision docs/rest-decision.md recommends
+  (per-gesture thresholds, 4 rest prototypes: M = 9 for the demo's 6
+  gestures), fitted by :func:`myogen.decision.fit_decision` with its defaults
+  (the paper's gate of (a) tests one sum; this one skips the search only below
+  the lowest threshold and tests the winner's own threshold after it).
 
 Each is generated, built as the MK22 image at -O2 and measured with
 ``benchmarks/bench_firmware.py`` (``myogen_step`` in unicorn, instructions
@@ -15,8 +20,8 @@ counted per basic block) over the whole demo stream from power-up. Printed per
 model: instructions per frame (mean/max/min), flash and static RAM
 (arm-none-eabi-size), stack (``-fstack-usage`` call tree and the measured
 high-water mark) and the bytes of the model tables in the image; then the
-(b)/(a) ratios and the cost targets of (a), met or not. It prints figures and
-asserts nothing. (b) takes a few minutes: unicorn calls back once per basic
+(b)/(a) ratios and the cost targets of (a) and (c), met or not. It prints
+figures and asserts nothing (``--models`` picks a subset). (b) takes a few minutes: unicorn calls back once per basic
 block, and (b) runs ~8000 of them per frame.
 """
 
@@ -29,6 +34,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import dataclasses
+
 import numpy as np
 
 import bench_firmware as bench  # benchmarks/ is on sys.path when this runs as a script
@@ -37,11 +44,12 @@ from myogen.importers import demo_path
 from myogen.quantize import FixedModel
 
 MODELS = {
-    "dsm7": ("(a) DSM, M = 7", ["--prototypes", "7"]),
+    "dsm7": ("(a) DSM, M = 7, paper's gate (rule gain)", ["--prototypes", "7"]),
     "knn": ("(b) no reduction (plain kNN)", ["--reduction", "none"]),
+    "pg4": ("(c) per-gesture thresholds, 4 rest prototypes", None),  # fitted in-process: decision_model
 }
 
-#: The cost targets of model (a) (M = 7, D = 8, the default model).
+#: The cost targets of models (a) and (c) (D = 8).
 TARGETS = {
     "instructions_per_frame_max": ("worst-case instructions per frame", 500),
     "table_bytes": ("model tables (bytes)", 256),
@@ -62,6 +70,33 @@ def train(name: str, options: list[str], root: Path) -> Path:
     proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     if proc.returncode != 0:
         raise MyogenError(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stdout}")
+    return out
+
+
+def decision_model(name: str, root: Path) -> Path:
+    """A model directory holding the demo model with the fitted rest decision (myogen.decision's defaults)."""
+    import warnings
+
+    from myogen.decision import DecisionConfig, fit_decision
+    from myogen.importers import load
+    from myogen.model import Model
+    from myogen.pipeline import TrainingConfig, extract_features
+    from myogen.proportional import RestGate, magnitude
+
+    config, decision = TrainingConfig(), DecisionConfig()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        feats = extract_features(load(demo_path()), config)
+    fit = fit_decision(feats, config, decision)
+    gate = RestGate.fit(magnitude(feats.envelope), feats.labels, len(feats.gestures), feats.rest_index,
+                        config.gain, config.offset_divisor)
+    gate = dataclasses.replace(gate, rule=fit.rule, thresholds=tuple(fit.thresholds))
+    model = Model(gestures=feats.gestures, channels=feats.envelope.shape[1], design=feats.design,
+                  normalization=config.normalize, metric=config.metric, prototypes=fit.prototypes,
+                  prototype_labels=fit.prototype_labels, gate=gate)
+    out = root / name
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "model.json").write_text(model.to_json())
     return out
 
 
@@ -113,7 +148,13 @@ def main(argv=None) -> int:
     p.add_argument("--n-frames", type=int, default=None, help="frames of the demo stream to run (default: all)")
     p.add_argument("--keep", type=Path, help="keep the models and images in this directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--models", default=",".join(MODELS),
+                   help=f"comma-separated subset of {', '.join(MODELS)} (default: all; knn takes minutes)")
     args = p.parse_args(argv)
+    chosen = [m for m in args.models.split(",") if m]
+    unknown = [m for m in chosen if m not in MODELS]
+    if unknown or not chosen:
+        p.error(f"--models: unknown model {unknown[0] if unknown else '(none given)'}; choose from {', '.join(MODELS)}")
 
     frames = np.load(demo_path())["emg"][: args.n_frames]
     reports = {}
@@ -121,13 +162,29 @@ def main(argv=None) -> int:
         with tempfile.TemporaryDirectory(prefix="myogen-cost-") as tmp:
             root = args.keep.resolve() if args.keep else Path(tmp)
             root.mkdir(parents=True, exist_ok=True)
-            for name, (label, options) in MODELS.items():
+            for name in chosen:
+                label, options = MODELS[name]
                 print(f"{label}: training, building, emulating {len(frames)} frames ...", file=sys.stderr)
-                reports[name] = measure(name, train(name, options, root), frames, root)
+                model_dir = decision_model(name, root) if options is None else train(name, options, root)
+                reports[name] = measure(name, model_dir, frames, root)
     except MyogenError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
+    targets = {name: {key: {"what": what, "limit": limit, "value": reports[name][key],
+                            "met": reports[name][key] <= limit}
+                      for key, (what, limit) in TARGETS.items()}
+               for name in ("dsm7", "pg4") if name in reports}
+    if "dsm7" not in reports or "knn" not in reports:  # no ratios: the figures of each model
+        if args.json:
+            print(json.dumps({"models": reports, "targets": targets}, indent=1, sort_keys=True))
+            return 0
+        first = next(iter(reports.values()))
+        lines = [f"MK22 image (-O2), {len(frames)} frames of {demo_path().name}, unicorn ({first['cpu_model']})", ""]
+        for name, r in reports.items():
+            lines += _row(MODELS[name][0], r) + [""]
+        print("\n".join(lines + _targets(targets)))
+        return 0
     a, b = reports["dsm7"], reports["knn"]
     ratios = {
         "instructions_per_frame_mean": b["instructions_per_frame_mean"] / a["instructions_per_frame_mean"],
@@ -138,14 +195,14 @@ def main(argv=None) -> int:
         "flash_bytes": b["flash_bytes"] / a["flash_bytes"],
         "table_bytes": b["table_bytes"] / a["table_bytes"],
     }
-    targets = {key: {"what": what, "limit": limit, "value": a[key], "met": a[key] <= limit}
-               for key, (what, limit) in TARGETS.items()}
     if args.json:
-        print(json.dumps({"models": reports, "ratios_b_over_a": ratios, "targets_a": targets},
+        print(json.dumps({"models": reports, "ratios_b_over_a": ratios, "targets": targets},
                          indent=1, sort_keys=True))
         return 0
     lines = [f"MK22 image (-O2), {len(frames)} frames of {demo_path().name}, unicorn ({a['cpu_model']})", ""]
     lines += _row(MODELS["dsm7"][0], a) + [""] + _row(MODELS["knn"][0], b) + [""]
+    if "pg4" in reports:
+        lines += _row(MODELS["pg4"][0], reports["pg4"]) + [""]
     lines += [
         "(b)/(a)",
         f"  instructions/frame  mean x{ratios['instructions_per_frame_mean']:.0f}"
@@ -154,12 +211,18 @@ def main(argv=None) -> int:
         " rest-gated frame)",
         f"  flash               x{ratios['flash_bytes']:.0f} (model tables x{ratios['table_bytes']:.0f})",
         "",
-        "targets for (a)",
     ]
-    lines += [f"  {t['what']:<34} {t['value']:>7} <= {t['limit']:<5} {'met' if t['met'] else 'NOT met'}"
-              for t in targets.values()]
-    print("\n".join(lines))
+    print("\n".join(lines + _targets(targets)))
     return 0
+
+
+def _targets(targets: dict) -> list[str]:
+    lines = []
+    for name, rows in targets.items():
+        lines.append(f"targets for {MODELS[name][0].split(' ', 1)[0]}")
+        lines += [f"  {t['what']:<34} {t['value']:>7} <= {t['limit']:<5} {'met' if t['met'] else 'NOT met'}"
+                  for t in rows.values()]
+    return lines
 
 
 if __name__ == "__main__":
