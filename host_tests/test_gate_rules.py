@@ -1,5 +1,5 @@
 """The learned rest decision in float: RestGate's rule and thresholds, its model.json form and
-:meth:`RestGate.decide` (docs/architecture.md, "The rest decision"), hand-checkable."""
+:meth:`RestGate.decide` (docs/architecture.md, "The firmware's semantics", steps 3 and 6b), hand-checkable."""
 
 from __future__ import annotations
 

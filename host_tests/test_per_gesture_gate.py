@@ -1,6 +1,6 @@
 """The learned rest decision in fixed point: quantiser, reference, native C and the float contract.
 
-Per frame (docs/architecture.md, "The rest decision"): S below the floor
+Per frame (docs/architecture.md, "The firmware's semantics", steps 3 and 6b): S below the floor
 GATE_SUM → rest, no search (1); the 1-NN (2); a rest prototype wins → rest
 with its index (3); gesture c wins with S < ACCEPT_SUM[c] → rest, no
 prototype (4); else c and its scale (5).

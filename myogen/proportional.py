@@ -10,7 +10,7 @@
 A rest decision learned from the calibration (:mod:`myogen.decision`)
 replaces the single ``t`` by one acceptance threshold per gesture
 (``thresholds``); :meth:`RestGate.decide` is the decision every predictor
-implements (docs/architecture.md, "The rest decision"):
+implements (docs/architecture.md, "The firmware's semantics", steps 3 and 6b):
 
 1. ``floor`` = the lowest threshold of a gesture; ``m < floor``: rest, the
    1-NN is not searched (the paper's gate when every threshold is ``t``);
