@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from learned_gate import SPREAD, demo_features, fitted_model, rest_heavy_labels, with_thresholds
 from myogen.codegen import render, write_generated
@@ -262,3 +265,26 @@ def test_frames_at_each_threshold_by_hand(demo):
             assert g[0] == expect and rejected[0] == (expect == 0)
             checked += 1
     assert checked >= 6, checked  # at least two gestures, each on both sides
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(
+    seed=st.integers(0, 2**16),
+    n_prototypes=st.integers(2, 24),
+    n_rest=st.integers(1, 4),
+    metric=st.sampled_from(METRICS),
+    normalization=st.sampled_from(NORMALIZATIONS),
+    thresholds=st.lists(st.sampled_from([0.0, 0.5, 3.0, 9.0, 9.0, 25.0, 80.0, 200.0]), min_size=5, max_size=5),
+    accumulator=st.sampled_from([None, 64]),
+)
+def test_hypothesis_learned_decisions(tmp_path, seed, n_prototypes, n_rest, metric, normalization, thresholds,
+                                      accumulator):
+    """Random thresholds (zeros, ties, above every magnitude) and rest prototypes: native C = reference."""
+    n_rest = min(n_rest, n_prototypes - 1)
+    base = make_model(seed=seed, n_prototypes=n_prototypes, metric=metric, normalization=normalization)
+    model = with_thresholds(base, [0.0] + thresholds, rest_heavy_labels(n_prototypes, 6, n_rest))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a threshold above every magnitude is warned about
+        fixed = quantize(model, accumulator_bits=accumulator)
+    assert fixed.per_gesture_gate == (len(set(thresholds)) > 1 and any(thresholds))
+    _native_equals_reference(tmp_path, fixed, make_stream(seed=seed, n=3000))
