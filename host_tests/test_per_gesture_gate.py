@@ -100,6 +100,15 @@ def test_equal_thresholds_are_the_papers_gate_with_no_table():
     assert render(same_id) == render(paper)
 
 
+def test_generation_is_deterministic_and_round_trips():
+    model = _hand_built()
+    fixed = quantize(model)
+    assert render(quantize(_hand_built())) == render(fixed)
+    assert FixedModel.from_dict(json.loads(fixed.to_json())) == fixed
+    header = render(fixed)["myogen_model.h"]
+    assert "myogen_accept_sum[MYOGEN_GESTURES]" in header and f"INT64_C({fixed.accept_sum[2]})" in header
+
+
 def test_the_papers_fixed_model_json_has_no_table_field():
     fixed = quantize(make_model(seed=3))
     assert "accept_sum" not in json.loads(fixed.to_json())
