@@ -21,6 +21,7 @@ from learned_gate import SPREAD, demo_features, fitted_model, rest_heavy_labels,
 from myogen.codegen import render, write_generated
 from myogen.envelope import INPUT_SHIFT
 from myogen.errors import DataError
+from myogen.model import nearest_prototype
 from myogen.native import load_native
 from myogen.proportional import magnitude
 from myogen.quantize import FixedModel, _float_rest, quantize
@@ -252,7 +253,7 @@ def test_frames_at_each_threshold_by_hand(demo):
     """For each gesture c: S = ACCEPT_SUM[c] - 1 with c the winner → rest, no prototype; S = ACCEPT_SUM[c] → c."""
     _, model, fixed = demo
     rp = ReferencePredictor(fixed)
-    checked = 0
+    checked = whole = 0
     for c in range(1, len(fixed.gestures)):
         a = fixed.accept_sum[c]
         j = int(np.flatnonzero(np.asarray(fixed.prototype_gesture) == c)[0])
@@ -270,10 +271,16 @@ def test_frames_at_each_threshold_by_hand(demo):
             assert (out["prototype"] == NO_PROTOTYPE) == (expect == 0)
             assert (out["scale_q15"] == 0) or expect != 0
             # the float model on the same (exact) envelopes decides the same
-            g, rejected = model.gate.decide(magnitude(env / (1 << INPUT_SHIFT)), np.array([winner]))
+            float_env = env / (1 << INPUT_SHIFT)
+            g, rejected = model.gate.decide(magnitude(float_env), np.array([winner]))
             assert g[0] == expect and rejected[0] == (expect == 0)
+            float_winner = model.prototype_labels[nearest_prototype(model.features(float_env), model.prototypes,
+                                                                    model.metric)[0]]
+            if float_winner == c:  # the float 1-NN agrees (it sees the prototypes unrounded): so does the model
+                assert model.predict_envelope(float_env)[0][0] == expect
+                whole += 1
             checked += 1
-    assert checked >= 6, checked  # at least two gestures, each on both sides
+    assert checked >= 6 and whole >= 6, (checked, whole)  # at least two gestures, each on both sides
 
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
