@@ -101,7 +101,10 @@ def filter_q31(
     ``backend``: ``"c"`` (the kernel; :class:`~myogen.kernels.KernelBuildError`
     if it cannot be built), ``"python"`` (:func:`filter_q31_python`) or
     ``"auto"`` (C, else Python with a one-time warning). Both give the same
-    integers (tested), so the choice only changes the speed.
+    integers (tested) wherever the loop returns -- outside the valid domain
+    too, where numpy's int64 wraps and so does the kernel -- so the choice
+    only changes the speed. A post shift outside 0..30 (no design has one)
+    always takes the loop.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
