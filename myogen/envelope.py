@@ -13,6 +13,10 @@ its native Q31 integers through :func:`envelope_q31`.
 
 The filter restarts from zero state at the start of every segment of a
 recording (every continuous stretch), as the device does after power-up.
+
+The float design and impulse response come from :mod:`myogen.filter_design`
+(scipy's operations, without importing scipy: that import alone is a large
+share of a short command); scipy is imported only by :func:`envelope_float`.
 """
 
 from __future__ import annotations
@@ -21,10 +25,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
 
+from . import biquad_q31
 from .biquad_q31 import BiquadQ31, filter_q31
 from .errors import ParameterError
+from .filter_design import butter_lowpass, impulse_response
 
 #: ``|x| << INPUT_SHIFT`` puts the rectified int8 sample (0..128) into Q31:
 #: 128 << 23 = 2**30, leaving one bit of headroom for the filter's overshoot.
@@ -70,9 +75,8 @@ class LowpassDesign:
                                  f"cannot be quantised: {exc}") from None
 
     def ba(self) -> tuple[np.ndarray, np.ndarray]:
-        """Float Butterworth coefficients (scipy's design)."""
-        b, a = signal.butter(self.order, self.cutoff_hz, btype="low", fs=self.sample_rate)
-        return b, a
+        """Float Butterworth coefficients (scipy's design, bit for bit: :mod:`myogen.filter_design`)."""
+        return butter_lowpass(self.cutoff_hz, self.sample_rate)
 
     def q31(self) -> BiquadQ31:
         """The quantised section the firmware uses."""
@@ -108,11 +112,14 @@ def rectify_q31(emg: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(emg, dtype=np.int64)) << INPUT_SHIFT
 
 
-def envelope_q31(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None) -> np.ndarray:
+def envelope_q31(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None,
+                 backend: str = "auto") -> np.ndarray:
     """Fixed-point envelope, int32 Q31 (raw units = value / 2**23).
 
-    All segments are filtered together, padded to the longest, so the
-    per-sample Python loop runs once per time step, not once per segment.
+    ``backend`` is :func:`myogen.biquad_q31.filter_q31`'s. The C kernel
+    filters each segment in turn; the Python loop filters all segments
+    together, padded to the longest, so it runs once per time step, not once
+    per segment. Both give the same integers.
     """
     emg = np.asarray(emg)
     n, ch = emg.shape
@@ -120,24 +127,32 @@ def envelope_q31(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | 
     bounds = _segment_bounds(n, segments)
     if not bounds:
         return out
+    section = design.q31()
+    rect = rectify_q31(emg)
+    if backend == "c" or (backend == "auto" and biquad_q31.c_kernel_available()):
+        for start, stop in bounds:
+            out[start:stop], _ = filter_q31(rect[start:stop], section, backend="c")
+        return out
     longest = max(stop - start for start, stop in bounds)
     batch = np.zeros((longest, len(bounds), ch), dtype=np.int64)
-    rect = rectify_q31(emg)
     for i, (start, stop) in enumerate(bounds):
         batch[: stop - start, i] = rect[start:stop]
-    y, _ = filter_q31(batch, design.q31())
+    y, _ = filter_q31(batch, section, backend="python")
     for i, (start, stop) in enumerate(bounds):
         out[start:stop] = y[: stop - start, i]
     return out
 
 
-def envelope_fixed(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None) -> np.ndarray:
+def envelope_fixed(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None,
+                   backend: str = "auto") -> np.ndarray:
     """Fixed-point envelope in raw units (float64, exact: value / 2**23)."""
-    return envelope_q31(emg, design, segments).astype(np.float64) / RAW_PER_Q31
+    return envelope_q31(emg, design, segments, backend).astype(np.float64) / RAW_PER_Q31
 
 
 def envelope_float(emg: np.ndarray, design: LowpassDesign, segments: np.ndarray | None = None) -> np.ndarray:
     """Float envelope in raw units (scipy ``lfilter``, zero initial state per segment)."""
+    from scipy import signal
+
     emg = np.abs(np.asarray(emg, dtype=np.float64))
     out = np.empty_like(emg)
     b, a = design.ba()
@@ -154,8 +169,5 @@ def envelope_bounds(design: LowpassDesign, peak: int = 128) -> tuple[float, floa
     impulse response is taken long enough for the tail to be negligible.
     """
     b, a = design.ba()
-    length = int(40 * design.sample_rate / design.cutoff_hz)
-    impulse = np.zeros(length)
-    impulse[0] = 1.0
-    h = signal.lfilter(b, a, impulse)
+    h = impulse_response(b, a, int(40 * design.sample_rate / design.cutoff_hz))
     return peak * float(h[h < 0].sum()), peak * float(h[h > 0].sum())
