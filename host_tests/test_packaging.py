@@ -91,6 +91,8 @@ def test_wheel_ships_the_data(wheel):
         "myogen/_data/firmware/boards/mk22/mk22.ld",
         "myogen/_data/firmware/core/record.h",
         "myogen/_data/cmake/CMakeLists.txt",
+        "myogen/_data/cmake/myogenConfig.cmake",
+        "myogen/_data/cmake/myogen-targets.cmake",
         "myogen/_kernels/dsm.c",
         "myogen/_kernels/biquad.c",
         "myogen/data/demo.npz",
