@@ -37,6 +37,8 @@ class RestGate:
     rest_index: int | None  # index of the rest gesture, None if the model has none
     rest_magnitude: float  # t0
     gesture_magnitude: tuple[float, ...]  # m_max per gesture (rest included, unused)
+    rule: str = "gain"  # how the thresholds were fitted (informational; see myogen.decision)
+    thresholds: tuple[float, ...] | None = None  # per gesture (rest's unused); None: gain * t0 for all
 
     @property
     def enabled(self) -> bool:
@@ -106,6 +108,8 @@ class RestGate:
             "threshold": self.threshold,
             "offset": self.offset,
             "gesture_magnitude": list(self.gesture_magnitude),
+            "rule": self.rule,
+            "thresholds": None if self.thresholds is None else [float(t) for t in self.thresholds],
         }
 
     @classmethod
@@ -123,6 +127,11 @@ class RestGate:
             gesture_magnitude=tuple(
                 f.number("gesture_magnitude", lo=-MAGNITUDE_LIMIT, hi=MAGNITUDE_LIMIT, value=v, what=f"[{i}]")
                 for i, v in enumerate(magnitudes)),
+            # older model.json files have neither key: the paper's gate
+            rule=f.string("rule", ("gain", "per_gesture", "rest_prototypes")) if f.has("rule") else "gain",
+            thresholds=None if f.data.get("thresholds") is None else tuple(
+                f.number("thresholds", lo=0.0, hi=MAGNITUDE_LIMIT, value=v, what=f"[{i}]")
+                for i, v in enumerate(f.array("thresholds", length=len(magnitudes)))),
         )
         if not math.isfinite(gate.offset):
             raise f.error("offset_divisor", f"{gate.offset_divisor:g} makes the scale offset "
