@@ -25,10 +25,17 @@ def demo_features(demo):
     return extract_features(demo, TrainingConfig())
 
 
-def test_fixed_point_inference_agrees_with_float_training(demo_features):
+@pytest.mark.parametrize("rule, methods", [
+    ("gain", ("dsm-knn", "knn")),
+    # the quantiser and reference learn the per-gesture thresholds on the firmware branch (interface7.md);
+    # until it is merged the fixed path runs the paper's gate: strict, so the merge must drop this mark
+    pytest.param("per_gesture", ("dsm-knn",), marks=pytest.mark.xfail(
+        strict=True, reason="the fixed-point reference ignores the gate's thresholds until the firmware branch")),
+])
+def test_fixed_point_inference_agrees_with_float_training(demo_features, rule, methods):
     """Training sees the device's envelope; quantising the model costs under half a point."""
-    r = evaluate(demo_features, TrainingConfig(), ("dsm-knn", "knn"))["methods"]
-    for method in ("dsm-knn", "knn"):
+    r = evaluate(demo_features, TrainingConfig(rule=rule), methods)["methods"]
+    for method in methods:
         assert abs(r[method]["accuracy_fixed"] - r[method]["accuracy"]) < 0.005, method
         assert r[method]["accuracy_no_gate"] > 0.9
 
@@ -89,7 +96,8 @@ def test_reduction_is_fitted_on_training_folds_only(demo_features, monkeypatch):
         return real(x, y, kind, config)
 
     monkeypatch.setattr(pipeline, "fit_prototypes", spy)
-    evaluate(demo_features, TrainingConfig(), ("dsm-knn",), with_fixed=False)
+    # the paper's rule fits one set of prototypes per fold (the learned rules: host_tests/test_decision_fit.py)
+    evaluate(demo_features, TrainingConfig(rule="gain"), ("dsm-knn",), with_fixed=False)
     n = len(demo_features.labels)
     reps = demo_features.repetitions
     expected = sorted(int(np.sum(reps != r)) for r in np.unique(reps))

@@ -55,15 +55,16 @@ import numpy as np
 
 from . import kernels
 from .crossval import leave_one_repetition_out
-from .errors import DataError, ParameterError
+from .errors import ParameterError
 from .knn import nearest_index
 from .metrics import balanced_accuracy
 from .normalization import normalize
-from .pipeline import Features, TrainingConfig, fit_prototypes
+from .model import METRICS, nearest_prototype
+from .pipeline import RULES, Features, TrainingConfig, check_decision_options, check_prototype_shares, fit_prototypes
 from .proportional import magnitude
-from .reduction import dsm_python, presentation_order
+from .reduction import LVQ3, dsm_python, lvq3_python, presentation_order
 
-RULES = ("gain", "per_gesture", "rest_prototypes")
+__all__ = ["RULES", "DecisionConfig", "DecisionModel", "fit_decision", "decision_rule"]
 #: the floor / gain grid the inner CV chooses from when a rule needs one
 DEFAULT_GAINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 
@@ -72,30 +73,29 @@ DEFAULT_GAINS = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 class DecisionConfig:
     """How the rest decision is fitted (prototype settings come from :class:`TrainingConfig`).
 
-    The defaults are the configuration docs/rest-decision.md recommends
-    (chosen on the tuning people of benchmarks/rest_decision_study.py).
+    ``rule``, ``max_false_activation`` and ``rest_prototypes`` are
+    :class:`TrainingConfig`'s options (declared, defaulted and checked
+    there: the configuration docs/rest-decision.md recommends); the rest
+    are the study's knobs.
     """
 
-    rule: str = "per_gesture"
-    max_false_activation: float = 0.02
+    rule: str = TrainingConfig.rule
+    max_false_activation: float = TrainingConfig.max_false_activation
     fa_margin: float = 1.0
-    rest_prototypes: int = 4
+    rest_prototypes: int = TrainingConfig.rest_prototypes
     gains: tuple[float, ...] | None = None  # gain: None = TrainingConfig.gain as is
     floor_gain: float = 0.0  # per_gesture: every threshold at least floor_gain * t0
 
+    @classmethod
+    def of(cls, config: TrainingConfig) -> "DecisionConfig":
+        """The decision a trained model deploys (rule gain: the paper's, one rest prototype)."""
+        return cls(rule=config.rule, max_false_activation=config.max_false_activation,
+                   rest_prototypes=config.n_rest_prototypes)
+
     def check(self) -> None:
-        if self.rule not in RULES:
-            raise ParameterError(f"--rule must be one of {', '.join(RULES)}, got {self.rule!r}")
-        if not (0.0 <= self.max_false_activation < 1.0):
-            raise ParameterError(
-                f"--max-false-activation must lie in [0, 1), got {self.max_false_activation}")
+        check_decision_options(self.rule, self.max_false_activation, self.rest_prototypes)
         if not (0.0 < self.fa_margin <= 1.0):
             raise ParameterError(f"fa_margin must lie in (0, 1], got {self.fa_margin}")
-        if isinstance(self.rest_prototypes, bool) or not isinstance(self.rest_prototypes, (int, np.integer)) \
-                or self.rest_prototypes < 1:
-            raise ParameterError(f"--rest-prototypes must be a whole number >= 1, got {self.rest_prototypes!r}")
-        if self.rule == "rest_prototypes" and self.rest_prototypes < 2:
-            raise ParameterError("--rule rest_prototypes needs --rest-prototypes >= 2")
         for g in (self.gains or ()) + (self.floor_gain,):
             if not (np.isfinite(g) and g >= 0):
                 raise ParameterError(f"gains must be non-negative numbers, got {g}")
@@ -181,32 +181,81 @@ def rest_band_prototypes(x: np.ndarray, mag: np.ndarray, y: np.ndarray, n_classe
     return np.asarray(protos), np.asarray(labels, dtype=np.int64)
 
 
+def train_from(prototypes: np.ndarray, labels: np.ndarray, x: np.ndarray, y: np.ndarray,
+               config: TrainingConfig) -> np.ndarray:
+    """``config.reduction`` (dsm or lvq3) from the given initial prototypes; new prototypes returned."""
+    if config.reduction == "dsm":
+        return refine_prototypes(prototypes, labels, x, y, config.iterations, config.learning_rate, config.seed)
+    reducer = LVQ3(learning_rate=config.learning_rate, window=config.window, epsilon=config.epsilon)
+    W = np.array(prototypes, dtype=np.float64, order="C", copy=True)
+    wlab = np.ascontiguousarray(labels, dtype=np.int32)
+    X = np.array(x, dtype=np.float64, order="C", copy=True)
+    Y = np.ascontiguousarray(y, dtype=np.int32)
+    order = presentation_order(X.shape[0], int(config.iterations), config.iteration_unit, int(config.seed))
+    rate, s, eps = float(config.learning_rate), reducer.window_ratio, float(config.epsilon) * config.learning_rate
+    try:
+        kernels.load()
+        kernels.lvq3(W, wlab, X, Y, order, rate, s, eps)
+    except kernels.KernelBuildError:
+        lvq3_python(W, wlab, X, Y, order, rate, s, eps)
+    return W
+
+
 def _fit_prototypes(x, mag, y, n_classes, rest_index, config: TrainingConfig, n_rest: int):
-    if n_rest == 1 or rest_index is None:
+    """Prototypes of ``config.reduction``; rest as ``n_rest`` magnitude bands when that means anything.
+
+    ``--reduction none`` keeps every frame (rest already has many
+    prototypes) and ``--prototypes M`` leaves the spread of M to the
+    reducer's own initialisation: both ignore ``n_rest``.
+    """
+    if n_rest == 1 or rest_index is None or config.reduction == "none" or config.prototypes is not None:
         return fit_prototypes(x, y, config.reduction, config)
-    if config.reduction != "dsm":
-        raise ParameterError(f"--rest-prototypes {n_rest} needs --reduction dsm (got {config.reduction})")
+    config.check_cost(len(x), n_classes + n_rest - 1)
     W, lab = rest_band_prototypes(x, mag, y, n_classes, rest_index, n_rest)
-    return refine_prototypes(W, lab, x, y, config.iterations, config.learning_rate, config.seed), lab
+    return train_from(W, lab, x, y, config), lab
+
+
+def _nearest(x: np.ndarray, protos: np.ndarray, metric: str) -> np.ndarray:
+    """The deployed metric's nearest prototype (mahalanobis, offline only, is judged Euclidean here)."""
+    return nearest_prototype(x, protos, metric) if metric in METRICS and metric != "euclidean" \
+        else nearest_index(x, protos)
 
 
 # -- inner cross-validation --------------------------------------------------------------
+def _inner_fold_usable(y_tr, mag_tr, n_classes, rest_index, config: TrainingConfig, n_rest: int) -> bool:
+    """Whether prototypes can be fitted on an inner training block (every gesture, enough frames)."""
+    counts = np.bincount(y_tr, minlength=n_classes)
+    if np.any(counts == 0):
+        return False
+    if config.reduction != "none" and check_prototype_shares(counts, tuple(map(str, range(n_classes))), config):
+        return False
+    return rest_index is None or counts[rest_index] >= n_rest
+
+
 def out_of_fold_winners(x, mag, y, reps, n_classes, rest_index, config: TrainingConfig,
-                        n_rest: int) -> tuple[np.ndarray, bool]:
+                        n_rest: int, full: tuple | None = None) -> tuple[np.ndarray, bool, int]:
     """Each training frame's 1-NN winner from prototypes fitted without its repetition.
 
-    Returns (winners, True); with one repetition only, the in-sample winners and False.
+    Returns (winners, whether any inner fold ran, frames judged in sample).
+    A repetition whose removal leaves a gesture without frames (a gesture
+    recorded in that repetition only) cannot be held out: its frames get the
+    winners of the prototypes fitted on all the frames (``full``, fitted
+    here when not given), and so do all frames when there is one repetition.
     """
-    if np.unique(reps).size < 2:
-        protos, lab = _fit_prototypes(x, mag, y, n_classes, rest_index, config, n_rest)
-        return np.asarray(lab)[nearest_index(x, protos)], False
-    out = np.empty(len(y), dtype=np.int64)
-    for tr, te in leave_one_repetition_out(reps):
-        if np.unique(y[tr]).size < n_classes:
-            raise DataError("a gesture is missing from all but one repetition; inner cross-validation needs it in two")
+    out = np.full(len(y), -1, dtype=np.int64)
+    ran = False
+    for tr, te in (leave_one_repetition_out(reps) if np.unique(reps).size >= 2 else ()):
+        if not _inner_fold_usable(y[tr], mag[tr], n_classes, rest_index, config, n_rest):
+            continue
         protos, lab = _fit_prototypes(x[tr], mag[tr], y[tr], n_classes, rest_index, config, n_rest)
-        out[te] = np.asarray(lab)[nearest_index(x[te], protos)]
-    return out, True
+        out[te] = np.asarray(lab)[_nearest(x[te], protos, config.metric)]
+        ran = True
+    left = np.flatnonzero(out < 0)
+    if left.size:
+        protos, lab = full if full is not None else _fit_prototypes(x, mag, y, n_classes, rest_index, config,
+                                                                    n_rest)
+        out[left] = np.asarray(lab)[_nearest(x[left], protos, config.metric)]
+    return out, ran, int(left.size)
 
 
 def gated(winners: np.ndarray, mag: np.ndarray, thresholds: np.ndarray, rest_index: int) -> np.ndarray:
@@ -300,40 +349,6 @@ def per_gesture_thresholds(winners, mag, y, n_classes, rest_index, target, floor
         th[c] = t[pick[a]]
         b -= a
     return th
-    is_rest = y == rest_index
-    budget = int(np.floor(target * np.count_nonzero(is_rest) + 1e-9))
-    rest_mag, own_mag, won_mag, n_own = {}, {}, {}, {}
-    for c in range(n_classes):
-        if c == rest_index:
-            continue
-        th[c] = floor
-        rest_mag[c] = np.sort(mag[is_rest & (winners == c)])
-        own_mag[c] = np.sort(mag[(y == c) & (winners == c)])
-        won_mag[c] = np.sort(mag[winners == c])
-        n_own[c] = max(1, int(np.count_nonzero(y == c)))
-
-    def accepted_rest(c):
-        return int(np.count_nonzero(rest_mag[c] >= th[c]))
-
-    def best_step(c):
-        """(cost per removed rest frame, new threshold) of c's cheapest raise."""
-        acc = rest_mag[c][rest_mag[c] >= th[c]]  # ascending
-        nxt = np.searchsorted(won_mag[c], acc, side="right")
-        above = won_mag[c][np.minimum(nxt, won_mag[c].size - 1)] if won_mag[c].size else acc
-        cand = np.where((nxt < won_mag[c].size) & (above > acc), (acc + above) / 2,
-                        np.nextafter(acc, np.inf))
-        removed = np.searchsorted(rest_mag[c], cand, side="left") - (rest_mag[c].size - acc.size)
-        lost = np.searchsorted(own_mag[c], cand, side="left") - np.searchsorted(own_mag[c], th[c], side="left")
-        ratio = lost / n_own[c] / removed
-        # the cheapest rate; among equal rates the raise that removes the most
-        j = np.flatnonzero(ratio == ratio.min())[-1]
-        return float(ratio[j]), float(cand[j])
-
-    while sum(accepted_rest(c) for c in rest_mag) > budget:
-        steps = {c: best_step(c) for c in rest_mag if accepted_rest(c)}
-        c = min(steps, key=lambda k: (steps[k][0], k))
-        th[c] = steps[c][1]
-    return th
 
 
 # -- fitting -----------------------------------------------------------------------------
@@ -358,8 +373,10 @@ def fit_decision(feats: Features, config: TrainingConfig, decision: DecisionConf
             th[:] = config.gain * t0
             details["gain"] = float(config.gain)
         else:
-            winners, inner = out_of_fold_winners(x, mag, y, feats.repetitions, n, rest, config, n_rest)
+            winners, inner, in_sample = out_of_fold_winners(x, mag, y, feats.repetitions, n, rest, config, n_rest,
+                                                            full=(protos, lab))
             details["inner_cv"] = inner
+            details["in_sample_frames"] = in_sample
             if decision.rule == "per_gesture":
                 th = per_gesture_thresholds(winners, mag, y, n, rest, target, decision.floor_gain * t0)
             else:

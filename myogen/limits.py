@@ -20,6 +20,8 @@ MAX_SEED = 2**63 - 1  # a 64-bit seed
 MAX_K = 10**6
 MAX_RFF_COMPONENTS = 10_000  # the random-feature matrix is frames x components floats
 MAX_RIDGE_ALPHA = 1e12
+MAX_FALSE_ACTIVATION = 0.5  # a target above half the rest frames is no rest decision at all
+MAX_REST_PROTOTYPES = 16  # beyond a handful of magnitude bands rest gains nothing (docs/rest-decision.md)
 
 # reading a recording (myogen.importers)
 MAX_FRAMES = 20_000_000  # frames of one source, and of all sources together: ~28 h at 200 Hz, ~0.8 GB in memory

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -19,11 +19,11 @@ from .baselines import RFFRidgeClassifier, RidgeClassifier
 from .crossval import NoUsableFold, repetition_folds
 from .envelope import RAW_PER_Q31, LowpassDesign, envelope_fixed, envelope_float
 from .errors import DataError, ParameterError
-from .limits import (MAX_FEATURE_RATE_HZ, MAX_K, MAX_PRESENTATIONS, MAX_PROTOTYPES, MAX_REDUCTION_WORK,
-                     MAX_RFF_COMPONENTS, MAX_RIDGE_ALPHA, MAX_SEED, MAX_SETTLE_S, MIN_FEATURE_RATE_HZ,
-                     MIN_LEARNING_RATE)
+from .limits import (MAX_FALSE_ACTIVATION, MAX_FEATURE_RATE_HZ, MAX_K, MAX_PRESENTATIONS, MAX_PROTOTYPES,
+                     MAX_REDUCTION_WORK, MAX_REST_PROTOTYPES, MAX_RFF_COMPONENTS, MAX_RIDGE_ALPHA, MAX_SEED,
+                     MAX_SETTLE_S, MIN_FEATURE_RATE_HZ, MIN_LEARNING_RATE)
 from .knn import KNNClassifier, knn_sweep_accuracy, mahalanobis_map
-from .metrics import active_error, balanced_accuracy, confusion_matrix, instability
+from .metrics import active_error, balanced_accuracy, confusion_matrix, false_activation, gesture_accuracy, instability
 from .model import METRICS, Model
 from .normalization import check_normalization, normalize
 from .proportional import RestGate, check_gate_parameters, magnitude
@@ -36,6 +36,9 @@ OFFLINE_METRICS = ("mahalanobis",)
 WEIGHTINGS = ("uniform", "inv_sqrt", "inverse", "inv_square", "inv_cube")
 REDUCTIONS = ("dsm", "lvq3", "none")
 REDUCTION_OF_METHOD = {"knn": "none", "dsm-knn": "dsm", "lvq3-knn": "lvq3"}
+#: How the rest decision is fitted (myogen.decision): the paper's gate g * t0, one threshold per gesture, or
+#: rest as several prototypes with a common floor (docs/rest-decision.md compares them).
+RULES = ("gain", "per_gesture", "rest_prototypes")
 
 
 # The limits (what an option may cost) live in myogen.limits, quoted by --help.
@@ -69,6 +72,17 @@ def _in_range(option: str, value, lo, hi, what: str = "a number", lo_open: bool 
                              f"got {value!r}")
 
 
+def check_decision_options(rule, max_false_activation, rest_prototypes) -> None:
+    """The rest decision's options (also :class:`myogen.decision.DecisionConfig`'s)."""
+    if rule not in RULES:
+        raise ParameterError(f"--rule must be one of {', '.join(RULES)}, got {rule!r}")
+    _in_range("--max-false-activation", max_false_activation, 0, MAX_FALSE_ACTIVATION, "a fraction",
+              lo_open=True)
+    _in_range("--rest-prototypes", rest_prototypes, 1, MAX_REST_PROTOTYPES, "an integer", integer=True)
+    if rule == "rest_prototypes" and rest_prototypes < 2:
+        raise ParameterError(f"--rule rest_prototypes needs --rest-prototypes >= 2, got {rest_prototypes!r}")
+
+
 @dataclass
 class TrainingConfig:
     """Every choice that shapes a model; recorded in ``model.json``."""
@@ -95,6 +109,10 @@ class TrainingConfig:
     rr_alpha: float = 1.0
     rff_components: int = 300
     rff_alpha: float = 1.0
+    # the rest decision (myogen.decision); the defaults are docs/rest-decision.md's recommendation
+    rule: str = "per_gesture"
+    max_false_activation: float = 0.02
+    rest_prototypes: int = 4
 
     def check(self) -> None:
         """Refuse impossible or absurdly costly values; needs no data, allocates nothing."""
@@ -127,6 +145,12 @@ class TrainingConfig:
         _in_range("rr_alpha", self.rr_alpha, 0, MAX_RIDGE_ALPHA, "a number")
         _in_range("rff_alpha", self.rff_alpha, 0, MAX_RIDGE_ALPHA, "a number")
         _in_range("rff_components", self.rff_components, 1, MAX_RFF_COMPONENTS, "an integer", integer=True)
+        check_decision_options(self.rule, self.max_false_activation, self.rest_prototypes)
+
+    @property
+    def n_rest_prototypes(self) -> int:
+        """Rest's prototypes: rule gain is the paper's model (one per gesture), the others use --rest-prototypes."""
+        return 1 if self.rule == "gain" else int(self.rest_prototypes)
 
     def n_prototypes(self, n_gestures: int) -> int:
         return n_gestures if self.prototypes is None else int(self.prototypes)
@@ -304,7 +328,14 @@ def fit_prototypes(x: np.ndarray, y: np.ndarray, kind: str, config: TrainingConf
 
 
 def fit_model(feats: Features, config: TrainingConfig, provenance: dict | None = None) -> Model:
-    """Fit the deployable model (1-NN over prototypes + rest gate)."""
+    """Fit the deployable model: 1-NN over prototypes and the rest decision of ``config.rule``.
+
+    Rule ``gain`` is the paper's model (one prototype per gesture, rest when
+    the magnitude is below ``gain * t0``; the gate stores no thresholds). The
+    other rules are fitted by :mod:`myogen.decision` (inner cross-validation
+    on these frames): rest's prototypes join the table labelled rest, and
+    the per-gesture thresholds go to the gate (``rule``, ``thresholds``).
+    """
     config.check()
     if config.metric not in METRICS:
         raise ParameterError(
@@ -312,17 +343,44 @@ def fit_model(feats: Features, config: TrainingConfig, provenance: dict | None =
             f"the firmware implements {', '.join(METRICS)}"
         )
     config.check_deployable(len(feats.labels))
-    x = normalize(feats.envelope, config.normalize)
-    gate = RestGate.fit(
-        magnitude(feats.envelope),
-        feats.labels,
-        len(feats.gestures),
-        feats.rest_index,
-        config.gain,
-        config.offset_divisor,
-    )
-    protos, labels = fit_prototypes(x, feats.labels, config.reduction, config)
+    protos, labels, gate = fit_decision(feats, config, config.reduction)
     return _model(feats, config, protos, labels, gate, parameters=config.to_dict(), provenance=provenance or {})
+
+
+def fit_decision(feats: Features, config: TrainingConfig, reduction: str) -> tuple[np.ndarray, np.ndarray, RestGate]:
+    """Prototypes, their labels and the rest gate (with the fitted thresholds) on ``feats``.
+
+    ``reduction`` is the prototype reduction (the method's in :func:`evaluate`).
+    """
+    gate = RestGate.fit(magnitude(feats.envelope), feats.labels, len(feats.gestures), feats.rest_index,
+                        config.gain, config.offset_divisor)
+    if config.rule == "gain" or feats.rest_index is None:
+        protos, labels = fit_prototypes(normalize(feats.envelope, config.normalize), feats.labels, reduction,
+                                        config)
+        return protos, labels, replace(gate, rule=config.rule)
+    from . import decision  # it builds on this module
+
+    fitted = decision.fit_decision(feats, replace(config, reduction=reduction), decision.DecisionConfig.of(config))
+    gate = replace(gate, rule=config.rule, thresholds=tuple(float(t) for t in fitted.thresholds))
+    return fitted.prototypes, fitted.prototype_labels, gate
+
+
+def deployed_decision(winners: np.ndarray, mag: np.ndarray, gate: RestGate) -> np.ndarray:
+    """The rest decision on the 1-NN winners (interface7's float semantics, gesture output only).
+
+    A winning gesture c is replaced by rest when ``m < t[c]``, with
+    ``t[c] = gate.thresholds[c]`` or, without thresholds, the paper's
+    ``gain * t0`` for every gesture (0 when the gate is off).
+    """
+    rest = gate.rest_index
+    if rest is None:
+        return winners
+    t = np.full(len(gate.gesture_magnitude), gate.threshold) if gate.thresholds is None \
+        else np.asarray(gate.thresholds, dtype=np.float64).copy()
+    t[rest] = 0.0
+    out = np.asarray(winners).copy()
+    out[np.asarray(mag) < t[out]] = rest
+    return out
 
 
 def _model(feats: Features, config: TrainingConfig, protos, labels, gate: RestGate, **extra) -> Model:
@@ -364,11 +422,24 @@ def _fixed_point_predict(feats: Features, config: TrainingConfig, protos, labels
     return ReferencePredictor(fixed).decide(env_q31)["gesture"].astype(np.int64)
 
 
-def _scores(y_true, y_pred) -> dict:
-    return {
+def _scores(y_true, y_pred, rest_index: int | None = None) -> dict:
+    out = {
         "accuracy": float(np.mean(y_true == y_pred)),
         "balanced_accuracy": float(balanced_accuracy(y_true, y_pred)),
     }
+    if rest_index is not None:
+        if np.any(y_true == rest_index):
+            out["false_activation"] = false_activation(y_true, y_pred, rest_index)
+        if np.any(y_true != rest_index):
+            out["gesture_accuracy"] = gesture_accuracy(y_true, y_pred, rest_index)
+    return out
+
+
+def _subset(feats: Features, index: np.ndarray) -> Features:
+    """The frames ``index`` of ``feats`` (a training fold)."""
+    return Features(envelope=feats.envelope[index], labels=feats.labels[index],
+                    repetitions=feats.repetitions[index], gestures=feats.gestures, design=feats.design,
+                    frames_total=feats.frames_total)
 
 
 def _unscorable(feats: Features, config: TrainingConfig, rep: int, tr, te, reduced: bool) -> str | None:
@@ -439,9 +510,21 @@ def evaluate(
     """Leave-one-repetition-out CV of each method, reduction on training folds only.
 
     For each method: mean accuracy and balanced accuracy over folds of the
-    whole configured pipeline (rest gate included when ``gain > 0``), the
-    same without the gate, per-fold figures, confusion matrix (summed over
-    folds), active error and instability. For the 1-NN methods also the
+    whole configured pipeline (rest decision included), the same without
+    it (``*_no_gate``), ``false_activation`` (rest frames predicted as a
+    gesture) and ``gesture_accuracy`` (gesture frames right), per-fold
+    figures, confusion matrix (rows = true gesture, summed over folds),
+    active error and instability.
+
+    The 1-NN methods (knn, dsm-knn, lvq3-knn) score the deployed decision
+    of ``config.rule`` (:func:`fit_decision`), fitted on each training fold
+    alone: its inner cross-validation runs within the training repetitions,
+    so the test repetition is never seen (the folds record the fitted
+    ``thresholds``). For knn with k > 1 the thresholds are applied to the
+    k-NN vote. RR and RR-RFF keep their own thresholding (rest when no
+    class score passes), with the paper's gate ``gain * t0`` on top.
+
+    For the 1-NN methods also the
     accuracy of the quantised model on the same folds (``accuracy_fixed``):
     what the firmware would score, to state what quantisation costs; and
     the share of test frames where it decides differently from the float
@@ -473,12 +556,12 @@ def evaluate(
         for fold_no, (tr, te) in enumerate(folds):
             if progress:
                 progress(f"{method} fold {fold_no + 1}/{len(folds)}")
-            gate = RestGate.fit(mag_all[tr], feats.labels[tr], n_classes, rest, config.gain, config.offset_divisor)
             y = feats.labels[te]
             fixed = None
             if method in REDUCTION_OF_METHOD:
                 kind = REDUCTION_OF_METHOD[method]
-                protos, labels = fit_prototypes(x_all[tr], feats.labels[tr], kind, config)
+                # the deployed decision, fitted on the training fold only (its inner CV stays inside it)
+                protos, labels, gate = fit_decision(_subset(feats, tr), config, kind)
                 k = config.k if kind == "none" else 1
                 if config.metric == "mahalanobis":
                     # the covariance of the training fold, not of the few prototypes
@@ -491,18 +574,21 @@ def evaluate(
                 if k == 1 and with_fixed and config.metric in METRICS:
                     fixed = _fixed_point_predict(feats, config, protos, labels, gate, te)
             else:
+                # RR / RR-RFF: their own rest threshold, then the paper's gate g * t0 on top (not the rule)
+                gate = RestGate.fit(mag_all[tr], feats.labels[tr], n_classes, rest, config.gain,
+                                    config.offset_divisor)
                 raw = _baseline_predict(method, x_all[tr], feats.labels[tr], x_all[te], config, rest)
-            gated = raw.copy()
-            if gate.enabled:
-                gated[gate.is_rest(mag_all[te])] = rest
+            gated = deployed_decision(raw, mag_all[te], gate)
             confusion += confusion_matrix(y, gated, n_classes)
             fold = {"repetition": int(feats.repetitions[te][0]), "test_frames": int(len(te))}
-            fold.update(_scores(y, gated))
-            ungated = _scores(y, raw)
+            fold.update(_scores(y, gated, rest))
+            ungated = _scores(y, raw, rest)
             fold["accuracy_no_gate"] = ungated["accuracy"]
             fold["balanced_accuracy_no_gate"] = ungated["balanced_accuracy"]
+            if gate.thresholds is not None:
+                fold["thresholds"] = list(gate.thresholds)
             if fixed is not None:
-                fixed_scores = _scores(y, fixed)
+                fixed_scores = _scores(y, fixed, rest)
                 fold["accuracy_fixed"] = fixed_scores["accuracy"]
                 fold["balanced_accuracy_fixed"] = fixed_scores["balanced_accuracy"]
                 # what quantising changed: test frames where firmware and float model decide differently
@@ -511,11 +597,9 @@ def evaluate(
                 fold["active_error"] = float(active_error(y, gated, rest))
             fold["instability"] = float(instability(y, gated))
             per_fold.append(fold)
-        summary = {
-            key: float(np.mean([f[key] for f in per_fold]))
-            for key in per_fold[0]
-            if key not in ("repetition", "test_frames")
-        }
+        # a figure a fold cannot have (false activations in a fold without rest frames) is averaged over the others
+        keys = dict.fromkeys(key for f in per_fold for key in f if key not in ("repetition", "test_frames", "thresholds"))
+        summary = {key: float(np.mean([f[key] for f in per_fold if key in f])) for key in keys}
         if "fixed_disagreement" in summary:
             summary["max_fixed_disagreement"] = max(f["fixed_disagreement"] for f in per_fold)
         summary["folds"] = per_fold
