@@ -28,9 +28,9 @@ from . import __version__
 from .errors import MyogenError, ParameterError
 from .firmware import OPT_LEVELS
 from .gestures import parse_gesture_list
-from .limits import (MAX_FEATURE_RATE_HZ, MAX_FRAMES, MAX_K, MAX_LINE_BYTES, MAX_PRESENTATIONS, MAX_PROTOTYPES,
+from .limits import (MAX_FALSE_ACTIVATION, MAX_FEATURE_RATE_HZ, MAX_FRAMES, MAX_K, MAX_LINE_BYTES, MAX_PRESENTATIONS, MAX_PROTOTYPES,
                      MAX_REDUCTION_WORK, MAX_SAMPLE_RATE_HZ, MAX_SEED, MAX_SETTLE_S, MAX_TEXT_BYTES, MIN_FEATURE_RATE_HZ,
-                     MIN_LEARNING_RATE, MIN_SAMPLE_RATE_HZ)
+                     MAX_REST_PROTOTYPES, MIN_LEARNING_RATE, MIN_SAMPLE_RATE_HZ)
 from .outputs import FORCE_HELP, StagedDir, StagedFile, Terminated, check_dir_output, signals_clean_up
 
 FORMAT_CHOICES = ("auto", "myo-readings", "cote-allard", "libemg", "csv", "npz")
@@ -172,8 +172,26 @@ def model_options(fn):
                           "`myogen evaluate` only)."),
         click.option("--normalize", type=click.Choice(["none", "l1", "l2", "max"]), default="none",
                      show_default=True, help="Feature normalisation before classification."),
+        click.option("--rule", type=click.Choice(["per_gesture", "rest_prototypes", "gain"]), default=None,
+                     help="Rest decision, fitted on the calibration by inner cross-validation: per_gesture gives "
+                          "each gesture its own magnitude threshold against rest, rest_prototypes gives rest "
+                          "several prototypes and one common floor, gain is the paper's single gate (--gain; "
+                          "fewer false activations only by rejecting weak gestures). The trade-off is measured "
+                          "in docs/rest-decision.md. Default: per_gesture."),
+        click.option("--max-false-activation", type=float, default=None,
+                     help="Target share of rest frames taken for a gesture (per_gesture, rest_prototypes): lower "
+                          "means fewer spurious activations at the price of more weak gestures rejected as rest "
+                          f"(docs/rest-decision.md). Above 0, at most {MAX_FALSE_ACTIVATION:g}. Default: 0.02."),
+        click.option("--rest-prototypes", type=int, default=None,
+                     help="Prototypes of rest, magnitude bands from quiet to strong (per_gesture, "
+                          "rest_prototypes): more let the 1-NN tell rest from weak gestures, each costs one "
+                          f"distance per frame on the device (docs/rest-decision.md). 1 to {MAX_REST_PROTOTYPES}. "
+                          "Default: 4. Rule gain is the paper's model (1); --prototypes and --reduction none "
+                          "leave rest its own share."),
         click.option("--gain", type=float, default=2.5, show_default=True,
-                     help="Rest gate: rest when the magnitude is below gain x mean rest magnitude; 0 disables."),
+                     help="Rest gate of --rule gain: rest when the magnitude is below gain x mean rest magnitude; "
+                          "0 disables. For every rule the proportional scale starts at gain x mean rest "
+                          "magnitude / --offset-divisor."),
         click.option("--offset-divisor", type=float, default=5.0, show_default=True,
                      help="Proportional scale starts at threshold / offset-divisor."),
         click.option("--seed", type=int, default=0, show_default=True,
@@ -192,6 +210,8 @@ def _config(**kw):
         normalize=kw["normalize"], metric=kw["metric"], reduction=kw["reduction"], prototypes=kw["prototypes"],
         iterations=kw["iterations"], iteration_unit=kw["iteration_unit"], learning_rate=kw["learning_rate"],
         init=kw["init"], gain=kw["gain"], offset_divisor=kw["offset_divisor"], seed=kw["seed"],
+        # the rest decision's defaults are TrainingConfig's (declared once there)
+        **{name: kw[name] for name in ("rule", "max_false_activation", "rest_prototypes") if kw[name] is not None},
     )
     cfg.check()
     return cfg
@@ -259,7 +279,8 @@ def _pct(v) -> str:
 
 
 def _table(result: dict) -> str:
-    cols = [("accuracy", "acc"), ("balanced_accuracy", "bal.acc"), ("accuracy_no_gate", "acc(no gate)"),
+    cols = [("accuracy", "acc"), ("balanced_accuracy", "bal.acc"), ("false_activation", "false act."),
+            ("gesture_accuracy", "gesture acc"), ("accuracy_no_gate", "acc(no gate)"),
             ("balanced_accuracy_no_gate", "bal(no gate)"), ("accuracy_fixed", "acc(fixed)"),
             ("active_error", "active err"), ("instability", "instab.")]
     lines = ["method    " + "".join(f"{h:>13}" for _, h in cols)]
@@ -371,8 +392,9 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         r = cv["methods"][method]
         skipped = f"; {len(cv['skipped_folds'])} skipped, see the warnings" if cv["skipped_folds"] else ""
         click.echo(f"cross-validated ({cv['folds']} folds, leave one repetition out{skipped}), {method}:")
-        click.echo(f"  accuracy {_pct(r['accuracy'])}  balanced {_pct(r['balanced_accuracy'])}  "
-                   f"(no rest gate: {_pct(r['accuracy_no_gate'])})")
+        fa = f"  false activations on rest {_pct(r['false_activation'])}" if "false_activation" in r else ""
+        click.echo(f"  accuracy {_pct(r['accuracy'])}  balanced {_pct(r['balanced_accuracy'])}{fa}  "
+                   f"(no rest decision: {_pct(r['accuracy_no_gate'])})")
         if "accuracy_fixed" in r:
             delta = 100 * (r["accuracy_fixed"] - r["accuracy"])
             click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation; "
@@ -463,9 +485,11 @@ def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
 def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weighting, k_sweep, **kw):
     """Leave-one-repetition-out cross-validation of several methods on SOURCES.
 
-    Reduction and the rest gate are fitted on the training folds only. The
-    accuracy is that of the whole configured pipeline, rest gate included
-    (--gain 0 to disable); the table also shows it without the gate.
+    Reduction and the rest decision (--rule) are fitted on the training
+    folds only. The accuracy is that of the whole configured pipeline, rest
+    decision included; the table also shows the false activations on rest,
+    the gesture frames right, and the accuracy without the rest decision.
+    RR and RR-RFF keep their own rest threshold, with the --gain gate on top.
     """
     from .pipeline import evaluate as run_evaluation
     from .pipeline import extract_features
