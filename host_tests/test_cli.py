@@ -51,7 +51,8 @@ def test_train_on_demo_writes_model_and_generated_c(demo_model):
     out, output = demo_model
     model = json.loads((out / "model.json").read_text())
     assert model["gestures"] == ["rest", "flexion", "extension", "pronation", "supination", "fist"]
-    assert len(model["prototypes"]) == 6  # one per gesture by default
+    # one per gesture, rest as 4 (the default decision, docs/rest-decision.md)
+    assert np.bincount(model["prototype_labels"]).tolist() == [4, 1, 1, 1, 1, 1]
     assert model["provenance"]["sources"][0].endswith("demo.npz")
     assert model["filter"]["q31_coefficients"] and model["parameters"]["seed"] == 0
     assert 0.8 < model["evaluation"]["accuracy_no_gate"] <= 1.0
@@ -270,10 +271,11 @@ def test_train_json_summary_is_machine_readable(tmp_path):
     result = run("train", "--out", tmp_path / "m", "--quiet", "--no-firmware", "--json")
     assert result.exit_code == 0, result.output
     summary = stdout_json(result)
-    assert summary["prototypes"] == 6 and summary["firmware"] == {"skipped": "skipped with --no-firmware"}
+    assert summary["prototypes"] == 9 and summary["firmware"] == {"skipped": "skipped with --no-firmware"}
     cv = summary["cross_validation"]
     assert cv["folds"] == 6 and 0.8 < cv["accuracy_no_gate"] <= 1
-    assert abs(cv["accuracy_fixed"] - cv["accuracy"]) < 0.005
+    # how close it is to the float figure: test_pipeline.py's test_fixed_point_inference_agrees_with_float_training
+    assert 0.0 <= cv["accuracy_fixed"] <= 1.0 and 0.0 <= cv["false_activation"] <= 1.0
     assert summary["fixed_point"]["accumulator_bits"] == 32
 
 
