@@ -32,9 +32,13 @@ Rules (:data:`RULES`), all fitted on the training data they are given:
   ``g * t0`` with g from ``gains`` (0 included: no floor) is chosen by inner
   cross-validation.
 
-``rest_prototypes`` is also honoured by ``gain`` and ``per_gesture`` (more
-than one rest prototype under either threshold rule; the default is 4, so
-``rule="gain", rest_prototypes=1`` is the paper's model).
+``rest_prototypes`` is also honoured by ``gain`` and ``per_gesture`` here
+(more than one rest prototype under either threshold rule), under DSM and
+LVQ3; ``--reduction none`` (every frame a prototype) and ``--prototypes M``
+ignore it. The deployed model (:func:`myogen.pipeline.fit_model`, through
+:meth:`DecisionConfig.of`) takes the rule and its options from
+:class:`TrainingConfig`, where rule ``gain`` is the paper's model with one
+rest prototype and no grid (``gain * t0`` as configured).
 
 Inner cross-validation: leave one repetition out *within the training
 data* gives every training frame an out-of-fold 1-NN winner; the
@@ -44,7 +48,9 @@ and the frames' magnitudes, so nothing outside the training folds is seen
 ``max_false_activation * fa_margin`` (a margin < 1 aims lower, because the
 estimate is made on the training repetitions). With a single training
 repetition there is nothing to hold out: the in-sample winners are used
-and ``details["inner_cv"]`` says so.
+and ``details["inner_cv"]`` says so; a repetition whose removal would leave
+a gesture without frames is judged in sample too
+(``details["in_sample_frames"]`` counts them).
 """
 
 from __future__ import annotations
