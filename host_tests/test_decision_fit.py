@@ -209,3 +209,12 @@ def test_rest_prototypes_under_lvq3_and_a_gesture_in_one_training_repetition():
     one = dataclasses.replace(subset(feats, keep), recorded={"rest": (0, 1, 2), "fist": (0,)})
     fitted = decision.fit_decision(one, TrainingConfig(rest_prototypes=2, **STILL), decision.DecisionConfig())
     assert fitted.details["inner_cv"] is True and fitted.details["in_sample_frames"] == 20
+
+
+def test_without_a_rest_gesture_the_rest_figures_are_none():
+    feats = dataclasses.replace(_hand_set(), gestures=("open", "fist"), recorded={"open": (0, 1, 2), "fist": (0, 1, 2)})
+    r = evaluate(feats, TrainingConfig(**STILL), ("dsm-knn", "rr"), with_fixed=False)["methods"]
+    for m in r.values():
+        assert m["false_activation"] is None and m["gesture_accuracy"] is None
+        assert all(f["false_activation"] is None for f in m["folds"]) and 0.9 <= m["accuracy"] <= 1.0
+    assert fit_model(feats, TrainingConfig(**STILL)).gate.thresholds is None

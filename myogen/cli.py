@@ -392,7 +392,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         r = cv["methods"][method]
         skipped = f"; {len(cv['skipped_folds'])} skipped, see the warnings" if cv["skipped_folds"] else ""
         click.echo(f"cross-validated ({cv['folds']} folds, leave one repetition out{skipped}), {method}:")
-        fa = f"  false activations on rest {_pct(r['false_activation']).strip()}" if "false_activation" in r else ""
+        fa = f"  false activations on rest {_pct(r['false_activation']).strip()}" if r.get("false_activation") is not None else ""
         click.echo(f"  accuracy {_pct(r['accuracy'])}  balanced {_pct(r['balanced_accuracy'])}{fa}  "
                    f"(no rest decision: {_pct(r['accuracy_no_gate'])})")
         if "accuracy_fixed" in r:

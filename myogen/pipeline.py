@@ -427,11 +427,11 @@ def _scores(y_true, y_pred, rest_index: int | None = None) -> dict:
         "accuracy": float(np.mean(y_true == y_pred)),
         "balanced_accuracy": float(balanced_accuracy(y_true, y_pred)),
     }
-    if rest_index is not None:
-        if np.any(y_true == rest_index):
-            out["false_activation"] = false_activation(y_true, y_pred, rest_index)
-        if np.any(y_true != rest_index):
-            out["gesture_accuracy"] = gesture_accuracy(y_true, y_pred, rest_index)
+    # None where the fold has no rest frames (or no gesture frames), or the model no rest gesture
+    has_rest = rest_index is not None and bool(np.any(y_true == rest_index))
+    has_gesture = rest_index is not None and bool(np.any(y_true != rest_index))
+    out["false_activation"] = false_activation(y_true, y_pred, rest_index) if has_rest else None
+    out["gesture_accuracy"] = gesture_accuracy(y_true, y_pred, rest_index) if has_gesture else None
     return out
 
 
@@ -597,9 +597,11 @@ def evaluate(
                 fold["active_error"] = float(active_error(y, gated, rest))
             fold["instability"] = float(instability(y, gated))
             per_fold.append(fold)
-        # a figure a fold cannot have (false activations in a fold without rest frames) is averaged over the others
+        # a figure a fold cannot have (false activations in a fold without rest frames) is averaged over the
+        # others, and is None when no fold has it
         keys = dict.fromkeys(key for f in per_fold for key in f if key not in ("repetition", "test_frames", "thresholds"))
-        summary = {key: float(np.mean([f[key] for f in per_fold if key in f])) for key in keys}
+        values = {key: [f[key] for f in per_fold if f.get(key) is not None] for key in keys}
+        summary = {key: float(np.mean(v)) if v else None for key, v in values.items()}
         if "fixed_disagreement" in summary:
             summary["max_fixed_disagreement"] = max(f["fixed_disagreement"] for f in per_fold)
         summary["folds"] = per_fold
