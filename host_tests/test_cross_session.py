@@ -181,7 +181,7 @@ def test_across_a_permuted_gesture_scores_zero(two_sessions, method):
 def test_across_dsm_knn_is_the_deployed_rule(two_sessions):
     """dsm-knn across sessions decides exactly as paper_rule (the model train fits) on every frame."""
     a, b = two_sessions
-    config = TrainingConfig(gain=3.0)  # 3 t0 rejects the weaker armband's extension: the gate is exercised
+    config = TrainingConfig(gain=3.0, rule="gain")  # 3 t0 rejects the weaker armband's extension: the gate is exercised
     feats = load_session(a, config, "A").features
     ours = method_rule("dsm-knn", config)(feats)
     deployed = paper_rule(config)(feats)
@@ -291,3 +291,19 @@ def test_cli_across_real_sessions_of_one_person(shared_datasets, tmp_path):
             assert s["balanced_accuracy"] > 0.4  # chance is 0.125
         assert r["balanced_accuracy"] == pytest.approx(np.mean([s["balanced_accuracy"] for s in r["sessions"]]))
         assert np.array_equal(r["confusion"], np.sum([s["confusion"] for s in r["sessions"]], axis=0))
+
+
+def test_across_dsm_knn_with_the_default_rule_is_the_model_train_fits(two_sessions):
+    """With the learned default (per-gesture thresholds, rest prototypes) dsm-knn across sessions is fit_model's."""
+    from myogen.pipeline import fit_model
+
+    a, b = two_sessions
+    config = TrainingConfig()
+    feats = load_session(a, config, "A").features
+    ours = method_rule("dsm-knn", config)(feats)
+    model = fit_model(feats, config)
+    assert model.gate.rule == config.rule and model.gate.thresholds is not None
+    test = load_test_session(_permuted(make_recording(seed=7, scale=0.8), 3), config, "x")
+    env = test.stream.envelope
+    gesture, _ = model.predict_envelope(env)
+    assert np.array_equal(ours.predict(env), gesture)

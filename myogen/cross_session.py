@@ -272,14 +272,12 @@ def score_sessions(model: Predictor, tests: Sequence[Session], gestures: tuple[s
 def fit_rest_decision(feats: Features, config: TrainingConfig, reduction: str) -> DecisionModel:
     """The configured rest decision and its prototypes, fitted on all of ``feats``.
 
-    The one place the cross-session evaluation fits a rest decision. Until
-    TrainingConfig carries the learned rule (--rule, --max-false-activation,
-    --rest-prototypes), the configured decision is the paper's ``--gain``
-    gate with one prototype per gesture as configured, which
-    :func:`myogen.decision.fit_decision` reproduces with rule "gain";
-    then this becomes ``DecisionConfig(rule=config.rule, ...)``.
+    The one place the cross-session evaluation fits a rest decision: the
+    decision a trained model deploys (--rule, --max-false-activation,
+    --rest-prototypes; see :meth:`myogen.decision.DecisionConfig.of`).
     """
-    return fit_decision(feats, replace(config, reduction=reduction), DecisionConfig(rule="gain", rest_prototypes=1))
+    reduced = replace(config, reduction=reduction)
+    return fit_decision(feats, reduced, DecisionConfig.of(reduced))
 
 
 @dataclass(frozen=True)
