@@ -321,10 +321,9 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     Prints the leave-one-repetition-out accuracy of the configured pipeline
     (float and fixed-point) and a summary of what was written.
     """
-    from .codegen import write_generated
     from .importers import demo_path
+    from .model_dir import fixed_summary, write_model_dir, written_lines
     from .pipeline import REDUCTION_OF_METHOD, extract_features, fit_model
-    from .quantize import quantize
 
     progress = Progress(quiet)
     config = _config(**kw)
@@ -341,13 +340,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         model = fit_model(feats, config, _provenance(rec, paths))
         if evaluation:
             model = dataclasses.replace(model, evaluation=evaluation)
-        fixed = quantize(model)
-        for note in fixed.notes:
-            progress(f"quantiser: {note}")
-        with staging.writing():
-            staging.write_text("model.json", model.to_json())
-            write_generated(fixed, staging.path / "generated")
-            firmware = _maybe_build_firmware(staging.path, no_firmware, progress)
+        fixed, firmware = write_model_dir(staging, model, not no_firmware, progress)
     progress.close()
     summary = {
         "model": str(out_dir / "model.json"),
@@ -358,8 +351,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
             **{k: v for k, v in cv["methods"][method].items() if k not in ("folds", "confusion")},
         },
         "generated": str(out_dir / "generated"),
-        "fixed_point": {"feature_shift": fixed.feature_shift, "accumulator_bits": fixed.accumulator_bits,
-                        "distance_bound": fixed.distance_bound, "notes": list(fixed.notes)},
+        "fixed_point": fixed_summary(fixed),
         "firmware": firmware,
     }
     if as_json:
@@ -377,12 +369,93 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
             delta = 100 * (r["accuracy_fixed"] - r["accuracy"])
             click.echo(f"  fixed point {_pct(r['accuracy_fixed'])} ({delta:+.2f} points from quantisation; "
                        f"differs from the float model on at most {100 * r['max_fixed_disagreement']:.2f} % of a fold's frames)")
-    click.echo(f"generated C: {out_dir / 'generated'} (feature shift {fixed.feature_shift}, "
-               f"{fixed.accumulator_bits}-bit distance, bound {fixed.distance_bound})")
-    if "skipped" in firmware:
-        click.echo(f"firmware: not built: {firmware['skipped']}")
-    for image in (v for k, v in firmware.items() if k != "skipped" and "elf" in v):
-        click.echo(f"firmware: {out_dir / 'firmware' / image['elf']} (flash {image['flash']} B, RAM {image['ram']} B)")
+    for line in written_lines(out_dir, fixed, firmware):
+        click.echo(line)
+
+
+@main.command()
+@click.argument("model_dir", type=click.Path(path_type=Path))
+@click.argument("sources", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Model directory to write (model.json, generated/, firmware/), as train writes it.")
+@click.option("--force", is_flag=True, help="Replace --out if it exists. " + FORCE_HELP)
+@click.option("--format", "fmt", type=click.Choice(FORMAT_CHOICES), default="auto", show_default=True,
+              help="Layout of the calibration SOURCES.")
+@click.option("--repetitions", type=int, default=None,
+              help="Use only the first N repetitions of the calibration (by repetition number). Default: all.")
+@click.option("--no-align", is_flag=True, help="Do not look for a rotation of the armband (channel shift 0).")
+@click.option("--iterations", type=int, default=None,
+              help="DSM passes over the calibration, starting from the old prototypes; 0 keeps them. "
+                   "Default: 10.")
+@click.option("--allow-missing", is_flag=True,
+              help="Accept a calibration that lacks some of the model's gestures (never rest): their "
+                   "prototypes are kept and their magnitudes rescaled.")
+@click.option("--no-firmware", is_flag=True, help="Skip the arm-none-eabi build even if the toolchain is there.")
+@click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object instead of text.")
+@user_errors
+def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, iterations, allow_missing,
+                no_firmware, quiet, as_json):
+    """Adapt MODEL_DIR's model to a short new recording (the armband put on again); write it to --out.
+
+    \b
+    SOURCES: the new calibration (as little as one repetition of each
+    gesture). The new model: the armband's rotation aligned (the circular
+    channel shift that best matches the old prototypes), the rest level and
+    gesture magnitudes re-estimated, the prototypes moved by DSM passes over
+    the new frames starting from the old ones, the rest thresholds carried
+    over rescaled by the new/old rest level. The old model is not changed.
+    Same layout as train, so predict, generate and verify work on --out.
+    """
+    from .importers import load_sources
+    from .model import load_model
+    from .model_dir import fixed_summary, write_model_dir, written_lines
+    from .recalibrate import (DEFAULT_ITERATIONS, RecalibrationConfig, check_compatible, check_repetition_count,
+                              first_repetitions, match_gestures, recalibrate as run_recalibration)
+
+    progress = Progress(quiet)
+    config = RecalibrationConfig(align=not no_align,
+                                 iterations=DEFAULT_ITERATIONS if iterations is None else iterations)
+    config.check()
+    check_repetition_count(repetitions)
+    old = load_model(model_dir)
+    inputs = [("the model", model_dir), *(("the source", p) for p in sources)]
+    with StagedDir(out_dir, force, "--out", inputs) as staging:
+        progress(f"reading {len(sources)} calibration source(s)")
+        rec = load_sources(list(sources), None if fmt == "auto" else fmt, channels=old.channels)
+        where = ", ".join(str(p) for p in sources)
+        check_compatible(old, rec, where)
+        rec = first_repetitions(rec, repetitions)
+        rec = match_gestures(old, rec, where, allow_missing)
+        progress(f"{rec.n_frames} calibration frames, repetitions {sorted(set(rec.repetitions.tolist()))}")
+        model, report = run_recalibration(old, rec, config, _provenance(rec, list(sources)), where)
+        for note in report.notes:
+            progress(note)
+        fixed, firmware = write_model_dir(staging, model, not no_firmware, progress)
+    progress.close()
+    summary = {
+        "model": str(out_dir / "model.json"),
+        "recalibrated_from": str(model_dir),
+        "gestures": list(model.gestures),
+        "prototypes": int(len(model.prototypes)),
+        "recalibration": report.to_dict(),
+        "generated": str(out_dir / "generated"),
+        "fixed_point": fixed_summary(fixed),
+        "firmware": firmware,
+    }
+    if as_json:
+        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+        return
+    shift = (f"channel shift {report.channel_shift}" if report.shift_decided
+             else "channel shift 0 (not decided)" if config.align else "channel shift 0 (--no-align)")
+    kept = f"; kept unchanged: {', '.join(model.gestures[c] for c in report.kept_gestures)}" \
+        if report.kept_gestures else ""
+    click.echo(f"model: {out_dir / 'model.json'} recalibrated from {model_dir} ({len(model.gestures)} gestures, "
+               f"{len(model.prototypes)} prototypes)")
+    click.echo(f"calibration: {report.frames} frames; {shift}; rest level x{report.rest_ratio:.3g}, "
+               f"gestures x{report.amplitude_ratio:.3g}; {report.iterations} DSM passes{kept}")
+    for line in written_lines(out_dir, fixed, firmware):
+        click.echo(line)
 
 
 def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[dict | None, dict]:
@@ -407,37 +480,6 @@ def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[
         **{k: v for k, v in r.items() if k not in ("folds", "confusion")},
         "confusion": r["confusion"],
     }
-
-
-def _maybe_build_firmware(model_dir: Path, skip: bool, progress) -> dict:
-    """Build both images into model_dir/firmware; board -> sizes, or {"skipped": why}.
-
-    A board that samples at another rate than the model was trained at is
-    skipped with a warning (its image would run the filter at the wrong rate):
-    the QEMU image, which replays a recording, is built for any rate.
-    """
-    if skip:
-        return {"skipped": "skipped with --no-firmware"}
-    from .firmware import BUILD_TOOLS, board_frame_rate, build_firmware, missing_tools, model_sample_rate, size_report
-
-    missing = missing_tools(BUILD_TOOLS)
-    if missing:
-        return {"skipped": f"{', '.join(missing)} not found; install with apt-get install "
-                           "--no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi cmake"}
-    images = {}
-    rate = model_sample_rate(model_dir / "generated")
-    for board in ("mk22", "qemu"):
-        board_rate = board_frame_rate(board)
-        if rate is not None and board_rate is not None and rate != board_rate:
-            warnings.warn(f"the {board} image is not built: the recording is at {rate} Hz and the {board} board "
-                          f"samples at {board_rate} Hz (record at {board_rate} Hz to flash this model)")
-            images[board] = {"skipped": f"model at {rate} Hz, board at {board_rate} Hz"}
-            continue
-        progress(f"building the {board} image")
-        paths = build_firmware(model_dir / "generated", model_dir / "firmware", board)
-        size = size_report(Path(paths["elf"]))
-        images[board] = {"elf": Path(paths["elf"]).name, "flash": size["flash"], "ram": size["ram"]}
-    return images
 
 
 @main.command(epilog=DATA_HELP)

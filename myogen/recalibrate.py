@@ -1,0 +1,363 @@
+"""Recalibration after the armband is put on again: an old model + a short new recording -> a new model.
+
+Four steps, each measured in docs/recalibration.md (benchmarks/recalibration_study.py):
+
+1. **Rotation alignment.** The electrodes form a ring; put on again, the
+   band may sit turned by k electrodes. New channel i then sees what old
+   channel ``(i - k) mod D`` saw. k is the circular shift under which the
+   new recording's gesture means look most like the old model's
+   prototypes of the same gesture, compared as *patterns* (cosine distance,
+   so an amplitude change does not pretend to be a rotation); rest, whose
+   pattern is noise, does not vote. The shift is applied to the model
+   (its prototype columns are rolled by k), so the firmware reads the
+   channels as they come and nothing in the generated C changes; the
+   magnitude (a mean over channels) and every normalisation are
+   rotation-invariant. With no gesture but rest in the new recording the
+   shift cannot be decided: k = 0, and the report says so.
+2. **Rest level and gesture magnitudes** are re-estimated from the new
+   frames (means, as :meth:`RestGate.fit` computes them). A gesture absent
+   from the new recording keeps its old magnitude times the amplitude
+   ratio of the gestures that are present (mean of new/old over them;
+   rest's ratio when rest is the only one): one gain for the whole band,
+   since taking it off and on changes the skin contact of every electrode.
+3. **Prototypes**: DSM passes over the new frames starting from the
+   (aligned) old prototypes -- DSM is incremental, the paper's R4
+   (:func:`myogen.decision.refine_prototypes`). Prototypes of gestures the
+   new recording lacks are kept as they were (aligned): nothing new is
+   known about them.
+4. **Thresholds** (:func:`recalibrated_thresholds`, the one place): carried
+   over from the old model and rescaled by the new/old rest magnitude ratio.
+   For the paper's gate (``g * t0``) that is exactly the gate with the new
+   rest level. Re-fitting them on the new recording is not offered: the
+   study shows that one repetition of rest is too little (false activations
+   rise several-fold).
+
+The core works on plain arrays (:class:`DecisionParts`) so that the study can
+recalibrate both the deployed :class:`~myogen.model.Model` and the learned
+rules of :mod:`myogen.decision` the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .decision import refine_prototypes
+from .envelope import LowpassDesign
+from .errors import DataError, ParameterError
+from .limits import MAX_PRESENTATIONS, MIN_LEARNING_RATE
+from .model import Model
+from .normalization import normalize
+from .pipeline import TrainingConfig, compute_envelope, feature_step
+from .proportional import GAIN_RANGE, RestGate, magnitude
+from .recording import Recording, settle_mask
+
+#: DSM passes over the new recording (docs/recalibration.md: 10 passes from the old prototypes)
+DEFAULT_ITERATIONS = 10
+THRESHOLD_RULES = ("rescale", "keep")
+
+
+@dataclass(frozen=True)
+class RecalibrationConfig:
+    """What recalibration does; each step can be switched off (the study measures each one)."""
+
+    align: bool = True
+    iterations: int = DEFAULT_ITERATIONS  # DSM passes over the new frames; 0 keeps the prototypes
+    learning_rate: float | None = None  # None: the model's own
+    reestimate: bool = True  # rest level and gesture magnitudes from the new frames
+    thresholds: str = "rescale"  # "rescale" (by the new/old rest level) or "keep"
+    seed: int = 0
+
+    def check(self) -> None:
+        it = self.iterations
+        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or not 0 <= it <= MAX_PRESENTATIONS:
+            raise ParameterError(f"--iterations must be a whole number from 0 to {MAX_PRESENTATIONS:.0e} "
+                                 f"(DSM passes over the calibration; 0 keeps the old prototypes), got {it!r}")
+        lr = self.learning_rate
+        if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and MIN_LEARNING_RATE <= lr < 1):
+            raise ParameterError(f"--learning-rate must be a number from {MIN_LEARNING_RATE:g} to below 1, got {lr!r}")
+        if self.thresholds not in THRESHOLD_RULES:
+            raise ParameterError(f"thresholds must be one of {', '.join(THRESHOLD_RULES)}, got {self.thresholds!r}")
+
+
+@dataclass(frozen=True)
+class DecisionParts:
+    """What recalibration changes, as arrays (prototypes in the model's feature units)."""
+
+    prototypes: np.ndarray
+    prototype_labels: np.ndarray
+    rest_index: int | None
+    rest_magnitude: float
+    gesture_magnitude: np.ndarray  # one per gesture (rest's included)
+    thresholds: np.ndarray | None = None  # per gesture; None: the paper's gate (gain * rest_magnitude)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The short new recording as training frames, labelled with the *model's* gesture indices."""
+
+    envelope: np.ndarray  # raw units, new channel order
+    labels: np.ndarray
+    repetitions: np.ndarray
+    present: tuple[int, ...]  # model gesture indices the recording holds, ascending
+
+
+@dataclass
+class Report:
+    """What recalibration found and did (into model.json and the command's summary)."""
+
+    channel_shift: int = 0
+    shift_decided: bool = False
+    shift_costs: list = field(default_factory=list)  # per k, the pattern distance (None when undecided)
+    amplitude_ratio: float = 1.0  # present gestures, new / old magnitude
+    rest_ratio: float = 1.0  # new / old rest magnitude (the thresholds' factor)
+    kept_gestures: list = field(default_factory=list)  # absent from the calibration: prototypes kept
+    iterations: int = 0
+    frames: int = 0
+    notes: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# -- step 1: rotation ----------------------------------------------------------------------
+def rotate_channels(values: np.ndarray, k: int) -> np.ndarray:
+    """Roll the channel axis by k: column i of the result is column ``(i - k) mod D`` of ``values``.
+
+    An armband turned by k electrodes records ``rotate_channels(old, k)``.
+    """
+    return np.roll(np.asarray(values), int(k), axis=-1)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return np.divide(v, n, out=np.zeros_like(v, dtype=np.float64), where=n > 0)
+
+
+def shift_costs(prototypes: np.ndarray, prototype_labels: np.ndarray, x: np.ndarray, y: np.ndarray,
+                rest_index: int | None) -> list[float] | None:
+    """Per shift k: mean over the new recording's gestures (not rest) of the cosine distance between
+    the gesture's new mean and the nearest old prototype of that gesture, rolled by k. None when
+    the recording holds no gesture but rest (the shift cannot be decided)."""
+    gestures = [c for c in np.unique(y).tolist() if c != rest_index and np.any(prototype_labels == c)]
+    if not gestures:
+        return None
+    d = prototypes.shape[1]
+    means = _unit(np.array([x[y == c].mean(axis=0) for c in gestures]))
+    costs = []
+    for k in range(d):
+        rolled = _unit(rotate_channels(prototypes, k))
+        per = [1.0 - float(np.max(rolled[prototype_labels == c] @ m)) for c, m in zip(gestures, means)]
+        costs.append(float(np.mean(per)))
+    return costs
+
+
+def best_shift(costs: list[float] | None) -> int:
+    """The shift of least cost (the smallest k among ties, so 0 wins a tie); 0 when undecided."""
+    if costs is None:
+        return 0
+    return int(np.argmin(np.round(costs, 12)))
+
+
+# -- step 2: magnitudes --------------------------------------------------------------------
+def class_magnitudes(envelope: np.ndarray, labels: np.ndarray, present) -> dict[int, float]:
+    mag = magnitude(envelope)
+    return {c: float(mag[labels == c].mean()) for c in present}
+
+
+def amplitude_ratio(old: np.ndarray, new: dict[int, float], rest_index: int | None) -> float:
+    """One gain for the band: mean over the present gestures (rest only if nothing else) of new/old."""
+    ratios = [new[c] / old[c] for c in new if c != rest_index and old[c] > 0]
+    if not ratios and rest_index in new and old[rest_index] > 0:
+        ratios = [new[rest_index] / old[rest_index]]
+    return float(np.mean(ratios)) if ratios else 1.0
+
+
+def recalibrated_magnitudes(old: np.ndarray, new: dict[int, float], ratio: float) -> np.ndarray:
+    """New means where the gesture was recorded, the old ones times ``ratio`` elsewhere."""
+    out = np.asarray(old, dtype=np.float64) * ratio
+    for c, v in new.items():
+        out[c] = v
+    return out
+
+
+# -- step 4: thresholds (the one place that decides them) ----------------------------------------
+def recalibrated_thresholds(thresholds: np.ndarray | None, rest_ratio: float, rule: str = "rescale"):
+    """The rest decision's thresholds after recalibration.
+
+    ``rescale``: the old thresholds times the new/old rest magnitude ratio
+    (``None``, the paper's gate ``g * t0``, stays None: with the new t0 it is
+    the same rescaling); ``keep``: unchanged. Re-fitting on the short new
+    recording is deliberately not a rule here (docs/recalibration.md).
+    """
+    if thresholds is None or rule == "keep":
+        return None if thresholds is None else np.asarray(thresholds, dtype=np.float64).copy()
+    return np.asarray(thresholds, dtype=np.float64) * rest_ratio
+
+
+# -- the core --------------------------------------------------------------------------------
+def recalibrate_parts(parts: DecisionParts, cal: Calibration, normalization: str, config: RecalibrationConfig,
+                      learning_rate: float) -> tuple[DecisionParts, Report]:
+    """Steps 1-4 on arrays (see the module docstring)."""
+    config.check()
+    report = Report(frames=int(len(cal.labels)), iterations=int(config.iterations))
+    protos = np.asarray(parts.prototypes, dtype=np.float64)
+    labels = np.asarray(parts.prototype_labels, dtype=np.int64)
+    x = normalize(cal.envelope, normalization)
+    if config.align:
+        costs = shift_costs(protos, labels, x, cal.labels, parts.rest_index)
+        report.shift_costs = costs or []
+        report.shift_decided = costs is not None
+        report.channel_shift = best_shift(costs)
+        if costs is None:
+            report.notes.append("the calibration holds no gesture but rest: the rotation cannot be decided, "
+                                "channel shift 0 kept")
+        protos = rotate_channels(protos, report.channel_shift)
+    else:
+        report.notes.append("rotation alignment skipped (--no-align)")
+    old_mag = np.asarray(parts.gesture_magnitude, dtype=np.float64)
+    rest = parts.rest_index
+    new_mag = class_magnitudes(cal.envelope, cal.labels, cal.present)
+    rest_mag, gesture_mag = parts.rest_magnitude, old_mag.copy()
+    if config.reestimate:
+        report.amplitude_ratio = amplitude_ratio(old_mag, new_mag, rest)
+        gesture_mag = recalibrated_magnitudes(old_mag, new_mag, report.amplitude_ratio)
+        if rest is not None:
+            rest_mag = float(new_mag[rest])
+            report.rest_ratio = rest_mag / parts.rest_magnitude if parts.rest_magnitude > 0 else 1.0
+    thresholds = recalibrated_thresholds(parts.thresholds, report.rest_ratio, config.thresholds)
+    absent = [c for c in np.unique(labels).tolist() if c not in cal.present]
+    report.kept_gestures = absent
+    if config.iterations > 0:
+        refined = refine_prototypes(protos, labels, x, cal.labels, config.iterations, learning_rate, config.seed)
+        keep = np.isin(labels, absent)
+        refined[keep] = protos[keep]  # nothing new is known about them
+        protos = refined
+    return DecisionParts(protos, labels, rest, rest_mag, gesture_mag, thresholds), report
+
+
+# -- the deployed model ----------------------------------------------------------------------
+def training_config(model: Model) -> TrainingConfig:
+    """The settings the model was trained with (as far as model.json records them)."""
+    names = {f.name for f in dataclasses.fields(TrainingConfig)}
+    return TrainingConfig(**{k: v for k, v in model.parameters.items() if k in names})
+
+
+def match_gestures(model: Model, rec: Recording, where: str, allow_missing: bool = False) -> Recording:
+    """``rec`` with the model's gestures only, in the model's order (absent ones allowed if asked).
+
+    A gesture the model lacks is dropped with a warning; one the model has
+    but the calibration lacks is an error unless ``allow_missing`` -- and rest
+    is always needed (it sets the rest level).
+    """
+    extra = [g for g in rec.gestures if g not in model.gestures]
+    missing = [g for g in model.gestures if g not in rec.gestures or rec.counts()[g] == 0]
+    if "rest" in missing:
+        raise DataError(f"{where}: the calibration has no 'rest' frames; recalibration needs rest "
+                        "(it sets the rest level)")
+    if missing and not allow_missing:
+        raise DataError(f"{where}: the calibration lacks {', '.join(repr(g) for g in missing)} that the model has "
+                        "(record every gesture, or pass --allow-missing to keep their old prototypes)")
+    if missing:
+        warnings.warn(f"the calibration lacks {', '.join(missing)}: their prototypes are kept and their "
+                      "magnitudes rescaled (--allow-missing)")
+    if extra:
+        warnings.warn(f"{where}: {', '.join(extra)} not in the model: ignored")
+    present = [g for g in model.gestures if g not in missing]
+    to_model = np.full(len(rec.gestures), -1, dtype=np.int64)
+    for g in present:
+        to_model[rec.gestures.index(g)] = model.gestures.index(g)
+    keep = to_model[rec.labels] >= 0
+    # labels are the model's indices; gestures keep the model's full list (absent ones have no frames)
+    return Recording(emg=rec.emg[keep], labels=to_model[rec.labels[keep]], repetitions=rec.repetitions[keep],
+                     segments=rec.segments[keep], sample_rate=rec.sample_rate, gestures=model.gestures,
+                     sources=rec.sources)
+
+
+def check_repetition_count(n: int | None) -> None:
+    if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
+        raise ParameterError(f"--repetitions must be a whole number >= 1 (the first N repetitions of the "
+                             f"calibration), got {n!r}")
+
+
+def first_repetitions(rec: Recording, n: int | None) -> Recording:
+    """The frames of the first ``n`` repetition numbers (in sorted order); all with None."""
+    check_repetition_count(n)
+    if n is None:
+        return rec
+    reps = np.unique(rec.repetitions)[:n]
+    return rec.subset(np.isin(rec.repetitions, reps))
+
+
+def check_compatible(model: Model, rec: Recording, where: str) -> None:
+    if rec.sample_rate != model.design.sample_rate:
+        raise DataError(f"{where}: recorded at {rec.sample_rate:g} Hz, but the model was trained at "
+                        f"{model.design.sample_rate:g} Hz (its filter and the firmware run at that rate)")
+    if rec.n_channels != model.channels:
+        raise DataError(f"{where}: {rec.n_channels} EMG channel(s), but the model has {model.channels}")
+
+
+def calibration_features(model: Model, rec: Recording, where: str) -> Calibration:
+    """Settled frames at the model's feature rate, its envelope (same filter, same settle trim)."""
+    config = training_config(model)
+    design = LowpassDesign(sample_rate=model.design.sample_rate, cutoff_hz=model.design.cutoff_hz)
+    env = compute_envelope(rec, design, config.envelope)
+    keep = settle_mask(rec, config.settle)
+    keep &= (np.arange(rec.n_frames) % feature_step(rec.sample_rate, config.feature_rate)) == 0
+    present = tuple(sorted(set(rec.labels.tolist())))
+    lost = [model.gestures[c] for c in present if not np.any(rec.labels[keep] == c)]
+    if lost:
+        raise DataError(f"{where}: {', '.join(repr(g) for g in lost)} has no frames left after the model's "
+                        f"{config.settle:g} s settle trim (a longer hold is needed)")
+    return Calibration(env[keep], rec.labels[keep], rec.repetitions[keep], present)
+
+
+def model_parts(model: Model) -> DecisionParts:
+    gate = model.gate
+    th = getattr(gate, "thresholds", None)  # the learned rules' per-gesture thresholds, once RestGate has them
+    return DecisionParts(model.prototypes, model.prototype_labels, gate.rest_index, gate.rest_magnitude,
+                         np.asarray(gate.gesture_magnitude, dtype=np.float64),
+                         None if th is None else np.asarray(th, dtype=np.float64))
+
+
+def recalibrated_gate(gate: RestGate, parts: DecisionParts, config: RecalibrationConfig) -> RestGate:
+    """The gate with the new rest level and magnitudes; thresholds as :func:`recalibrated_thresholds` says."""
+    changes = dict(rest_magnitude=float(parts.rest_magnitude),
+                   gesture_magnitude=tuple(float(v) for v in parts.gesture_magnitude))
+    if parts.thresholds is not None:
+        changes["thresholds"] = tuple(float(v) for v in parts.thresholds)
+    elif config.thresholds == "keep" and gate.enabled and parts.rest_magnitude > 0:
+        # the paper's gate with its old threshold kept: the gain absorbs the new rest level
+        changes["gain"] = float(np.clip(gate.threshold / parts.rest_magnitude, *GAIN_RANGE))
+    return dataclasses.replace(gate, **changes)
+
+
+def recalibrate(model: Model, rec: Recording, config: RecalibrationConfig | None = None,
+                provenance: dict | None = None, where: str = "the calibration") -> tuple[Model, Report]:
+    """A new model from ``model`` and the short recording ``rec`` (already :func:`match_gestures`-ed)."""
+    config = config or RecalibrationConfig()
+    config.check()
+    check_compatible(model, rec, where)
+    cal = calibration_features(model, rec, where)
+    # DSM's cost, refused beyond the training limits before the presentation order is built
+    TrainingConfig(iterations=max(1, config.iterations), prototypes=len(model.prototypes)).check_cost(
+        len(cal.labels), len(cal.present))
+    trained = training_config(model)
+    lr = trained.learning_rate if config.learning_rate is None else config.learning_rate
+    parts, report = recalibrate_parts(model_parts(model), cal, model.normalization, config, lr)
+    gate = recalibrated_gate(model.gate, parts, config)
+    parameters = {**model.parameters, "recalibration": {
+        "channel_shift": report.channel_shift, "shift_decided": report.shift_decided, "align": config.align,
+        "iterations": config.iterations, "learning_rate": lr, "reestimate": config.reestimate,
+        "thresholds": config.thresholds, "seed": config.seed, "recalibrated_from": model.content_hash(),
+        "previous": model.parameters.get("recalibration"),
+    }}
+    new_provenance = {**(provenance or {}), "recalibration_of": {
+        k: v for k, v in model.provenance.items() if k not in ("recalibration_of",)}}
+    new = dataclasses.replace(model, prototypes=parts.prototypes, gate=gate, parameters=parameters,
+                              provenance=new_provenance, evaluation={"recalibration": report.to_dict()})
+    return new, report
