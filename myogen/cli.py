@@ -386,7 +386,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
 @click.option("--no-align", is_flag=True, help="Do not look for a rotation of the armband (channel shift 0).")
 @click.option("--iterations", type=int, default=None,
               help="DSM passes over the calibration, starting from the old prototypes; 0 keeps them. "
-                   "Default: 10.")
+                   "Default: 10, or 0 when --allow-missing lets gestures be absent.")
 @click.option("--allow-missing", is_flag=True,
               help="Accept a calibration that lacks some of the model's gestures (never rest): their "
                    "prototypes are kept and their magnitudes rescaled.")
@@ -410,12 +410,11 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
     from .importers import load_sources
     from .model import load_model
     from .model_dir import fixed_summary, write_model_dir, written_lines
-    from .recalibrate import (DEFAULT_ITERATIONS, RecalibrationConfig, check_compatible, check_repetition_count,
+    from .recalibrate import (RecalibrationConfig, check_compatible, check_repetition_count,
                               first_repetitions, match_gestures, recalibrate as run_recalibration)
 
     progress = Progress(quiet)
-    config = RecalibrationConfig(align=not no_align,
-                                 iterations=DEFAULT_ITERATIONS if iterations is None else iterations)
+    config = RecalibrationConfig(align=not no_align, iterations=iterations)
     config.check()
     check_repetition_count(repetitions)
     old = load_model(model_dir)

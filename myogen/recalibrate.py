@@ -66,15 +66,25 @@ class RecalibrationConfig:
     """What recalibration does; each step can be switched off (the study measures each one)."""
 
     align: bool = True
-    iterations: int = DEFAULT_ITERATIONS  # DSM passes over the new frames; 0 keeps the prototypes
+    #: DSM passes over the new frames; 0 keeps the prototypes; None: DEFAULT_ITERATIONS when the calibration
+    #: holds every gesture, 0 when some are missing (docs/recalibration.md: DSM over rest and one gesture
+    #: distorts the surfaces of the absent ones and costs 20-40 points on myo-readings)
+    iterations: int | None = None
     learning_rate: float | None = None  # None: the model's own
     reestimate: bool = True  # rest level and gesture magnitudes from the new frames
     thresholds: str = "rescale"  # "rescale" (by the new/old rest level) or "keep"
     seed: int = 0
 
+    def passes(self, complete: bool) -> int:
+        if self.iterations is not None:
+            return int(self.iterations)
+        return DEFAULT_ITERATIONS if complete else 0
+
     def check(self) -> None:
         it = self.iterations
-        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or not 0 <= it <= MAX_PRESENTATIONS:
+        if it is None:
+            pass
+        elif isinstance(it, bool) or not isinstance(it, (int, np.integer)) or not 0 <= it <= MAX_PRESENTATIONS:
             raise ParameterError(f"--iterations must be a whole number from 0 to {MAX_PRESENTATIONS:.0e} "
                                  f"(DSM passes over the calibration; 0 keeps the old prototypes), got {it!r}")
         lr = self.learning_rate
@@ -204,7 +214,11 @@ def recalibrate_parts(parts: DecisionParts, cal: Calibration, normalization: str
                       learning_rate: float) -> tuple[DecisionParts, Report]:
     """Steps 1-4 on arrays (see the module docstring)."""
     config.check()
-    report = Report(frames=int(len(cal.labels)), iterations=int(config.iterations))
+    complete = all(c in cal.present for c in np.unique(parts.prototype_labels).tolist())
+    iterations = config.passes(complete)
+    report = Report(frames=int(len(cal.labels)), iterations=iterations)
+    if not complete and config.iterations is None:
+        report.notes.append("some gestures are missing: no DSM passes (prototypes kept; --iterations to force them)")
     protos = np.asarray(parts.prototypes, dtype=np.float64)
     labels = np.asarray(parts.prototype_labels, dtype=np.int64)
     x = normalize(cal.envelope, normalization)
@@ -232,8 +246,8 @@ def recalibrate_parts(parts: DecisionParts, cal: Calibration, normalization: str
     thresholds = recalibrated_thresholds(parts.thresholds, report.rest_ratio, config.thresholds)
     absent = [c for c in np.unique(labels).tolist() if c not in cal.present]
     report.kept_gestures = absent
-    if config.iterations > 0:
-        refined = refine_prototypes(protos, labels, x, cal.labels, config.iterations, learning_rate, config.seed)
+    if iterations > 0:
+        refined = refine_prototypes(protos, labels, x, cal.labels, iterations, learning_rate, config.seed)
         keep = np.isin(labels, absent)
         refined[keep] = protos[keep]  # nothing new is known about them
         protos = refined
@@ -344,7 +358,7 @@ def recalibrate(model: Model, rec: Recording, config: RecalibrationConfig | None
     check_compatible(model, rec, where)
     cal = calibration_features(model, rec, where)
     # DSM's cost, refused beyond the training limits before the presentation order is built
-    TrainingConfig(iterations=max(1, config.iterations), prototypes=len(model.prototypes)).check_cost(
+    TrainingConfig(iterations=max(1, config.passes(True)), prototypes=len(model.prototypes)).check_cost(
         len(cal.labels), len(cal.present))
     trained = training_config(model)
     lr = trained.learning_rate if config.learning_rate is None else config.learning_rate
@@ -352,7 +366,7 @@ def recalibrate(model: Model, rec: Recording, config: RecalibrationConfig | None
     gate = recalibrated_gate(model.gate, parts, config)
     parameters = {**model.parameters, "recalibration": {
         "channel_shift": report.channel_shift, "shift_decided": report.shift_decided, "align": config.align,
-        "iterations": config.iterations, "learning_rate": lr, "reestimate": config.reestimate,
+        "iterations": report.iterations, "learning_rate": lr, "reestimate": config.reestimate,
         "thresholds": config.thresholds, "seed": config.seed, "recalibrated_from": model.content_hash(),
         "previous": model.parameters.get("recalibration"),
     }}

@@ -1,0 +1,298 @@
+"""What closes the cross-session gap? Each step of `myogen recalibrate`, measured.
+
+Regenerates docs/recalibration.md:
+
+    python benchmarks/recalibration_study.py --out docs/recalibration.md [--jobs 1]
+
+Data and held-out split: those of benchmarks/rest_decision_study.py (its
+HELD_OUT, declared there before any tuning): myo-readings (4 people x
+sessions 1-3) and the Côté-Allard EvaluationDataset (18 people x training0,
+Test0, Test1). Per person the model is fitted on the first session; on each
+later session, repetition 0 (one repetition of every gesture) is the short
+new recording, and the session's other repetitions are scored. The library's
+recalibration core (:func:`myogen.recalibrate.recalibrate_parts`) runs every
+variant; only the switches differ. DSM runs in its C kernel.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import pickle
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from myogen.cross_session import FIGURES, Session, mean_scores, score_session, subset, within_session
+from myogen.decision import DecisionModel, per_gesture_thresholds
+from myogen.knn import nearest_index
+from myogen.normalization import normalize
+from myogen.pipeline import TrainingConfig
+from myogen.proportional import magnitude
+from myogen.recalibrate import (DEFAULT_ITERATIONS, Calibration, DecisionParts, RecalibrationConfig,
+                                recalibrate_parts, rotate_channels)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from accuracy_table import shared_root  # noqa: E402
+from rest_decision_study import CANDIDATES, HELD_OUT, as_decision_model, load, people, rule_of, split_of  # noqa: E402
+
+#: the rules recalibrated: the paper's gate (what train fits on this branch) and the studied default
+RULES = ("old default (g = 2.5)", "per_gesture + 4 rest prototypes, margin 1.0")
+#: the armband turned by this many electrodes, for the alignment check
+ROTATION = 3
+LEARNING_RATE = TrainingConfig().learning_rate
+
+OFF = RecalibrationConfig(align=False, iterations=0, reestimate=False, thresholds="keep")
+VARIANTS = (
+    ("old model unchanged", None),
+    ("from scratch on 1 repetition", "scratch"),
+    ("alignment only", dataclasses.replace(OFF, align=True)),
+    ("rest level re-estimated, thresholds rescaled", dataclasses.replace(OFF, reestimate=True, thresholds="rescale")),
+    (f"{DEFAULT_ITERATIONS} DSM passes only", dataclasses.replace(OFF, iterations=DEFAULT_ITERATIONS)),
+    (f"{DEFAULT_ITERATIONS} DSM passes + thresholds rescaled",
+     dataclasses.replace(OFF, iterations=DEFAULT_ITERATIONS, reestimate=True, thresholds="rescale")),
+    ("**recalibrate (default: align + re-estimate + 10 DSM passes + rescale)**", RecalibrationConfig()),
+    ("recalibrate, 40 DSM passes", RecalibrationConfig(iterations=40)),
+    ("recalibrate, 3 DSM passes", RecalibrationConfig(iterations=3)),
+    ("recalibrate, thresholds kept (not rescaled)", RecalibrationConfig(thresholds="keep")),
+    ("recalibrate, then thresholds re-fitted on the repetition", "refit"),
+    ("recalibrate from rest + one gesture only (default: no DSM passes)", "rest+1"),
+    ("recalibrate from rest + one gesture only, forced 10 DSM passes", "rest+1 dsm"),
+)
+DEFAULT_VARIANT = VARIANTS[6][0]
+ROTATED = (
+    (f"rotated by {ROTATION}: old model unchanged", None),
+    (f"rotated by {ROTATION}: recalibrate --no-align", RecalibrationConfig(align=False)),
+    (f"rotated by {ROTATION}: recalibrate", RecalibrationConfig()),
+)
+WITHIN = "within session (LORO)"
+
+
+def parts_of(model: DecisionModel, feats) -> DecisionParts:
+    mag = magnitude(feats.envelope)
+    n = len(feats.gestures)
+    means = np.array([mag[feats.labels == c].mean() for c in range(n)])
+    rest = model.rest_index
+    return DecisionParts(model.prototypes, model.prototype_labels, rest,
+                         float(means[rest]) if rest is not None else 0.0, means, np.asarray(model.thresholds))
+
+
+def as_model(parts: DecisionParts, old: DecisionModel) -> DecisionModel:
+    return DecisionModel(parts.prototypes, parts.prototype_labels, parts.thresholds, parts.rest_index,
+                         old.normalization, old.rule, dict(old.details))
+
+
+def calibration(feats, mask) -> Calibration:
+    return Calibration(feats.envelope[mask], feats.labels[mask], feats.repetitions[mask],
+                       tuple(sorted(set(feats.labels[mask].tolist()))))
+
+
+def run_variant(how, old: DecisionModel, old_parts, short, short_feats, cand):
+    if how is None:
+        return old, None
+    if how == "scratch":
+        return as_decision_model(cand, short_feats), None
+    if how in ("rest+1", "rest+1 dsm"):
+        rest = old.rest_index
+        one = min(c for c in short.present if c != rest)
+        keep = np.isin(short.labels, [rest, one])
+        how = RecalibrationConfig(iterations=DEFAULT_ITERATIONS if how == "rest+1 dsm" else None)
+        short = Calibration(short.envelope[keep], short.labels[keep], short.repetitions[keep], (rest, one))
+    refit = how == "refit"
+    parts, report = recalibrate_parts(old_parts, short, old.normalization,
+                                      RecalibrationConfig() if refit else how, LEARNING_RATE)
+    model = as_model(parts, old)
+    if refit and old.rest_index is not None:  # the rest-decision study's baseline: thresholds in-sample
+        x = normalize(short.envelope, old.normalization)
+        winners = parts.prototype_labels[nearest_index(x, parts.prototypes)]
+        n = len(parts.gesture_magnitude)
+        if cand.decision is not None and cand.decision.rule == "per_gesture":
+            th = per_gesture_thresholds(winners, magnitude(short.envelope), short.labels, n, old.rest_index,
+                                        cand.decision.max_false_activation)
+        else:
+            th = np.full(n, cand.gain * parts.rest_magnitude)
+            th[old.rest_index] = 0.0
+        model = dataclasses.replace(model, thresholds=th)
+    return model, report
+
+
+def rotated(sess: Session, k: int) -> Session:
+    f = dataclasses.replace(sess.features, envelope=rotate_channels(sess.features.envelope, k))
+    s = dataclasses.replace(sess.stream, envelope=rotate_channels(sess.stream.envelope, k))
+    return Session(sess.name + f" rotated {k}", f, s)
+
+
+def study_person(job) -> dict:
+    dataset, person, paths = job
+    t0 = time.monotonic()
+    sessions = [load(p, f"{person}/{p.name}") for p in paths]
+    if any(s.gestures != sessions[0].gestures for s in sessions):
+        raise SystemExit(f"{person}: sessions list their gestures differently")
+    out = {"dataset": dataset, "person": person, "split": split_of(dataset, person), "fig": {}, "shifts": []}
+    for cand in [c for c in CANDIDATES if c.name in RULES]:
+        old = as_decision_model(cand, sessions[0].features)
+        old_parts = parts_of(old, sessions[0].features)
+        for sess in sessions[1:]:
+            for tag, test in (("", sess), ("rot", rotated(sess, ROTATION))):
+                feats = test.features
+                reps = np.unique(feats.repetitions)
+                mask = feats.repetitions == reps[0]
+                short, short_feats = calibration(feats, mask), subset(feats, np.flatnonzero(mask))
+                for name, how in (VARIANTS if not tag else ROTATED):
+                    model, report = run_variant(how, old, old_parts, short, short_feats, cand)
+                    if report is not None and name == DEFAULT_VARIANT:
+                        out["shifts"].append(report.channel_shift)
+                    if report is not None and tag:
+                        out["shifts"].append(("rot", report.channel_shift))
+                    fig, _ = score_session(model, test, sessions[0].gestures, repetitions=reps[1:].tolist())
+                    out["fig"].setdefault((cand.name, name), []).append(fig)
+            w = within_session(sess, rule_of(cand))
+            out["fig"].setdefault((cand.name, WITHIN), []).append({k: w[k] for k in FIGURES})
+    out["seconds"] = time.monotonic() - t0
+    print(f"  {dataset} {person}: {out['seconds']:.0f} s", file=sys.stderr, flush=True)
+    return out
+
+
+# -- report ------------------------------------------------------------------------------------
+def pct(v) -> str:
+    return "–" if v is None else f"{100 * v:.1f}"
+
+
+def pooled(rows, split, dataset, key) -> list[dict]:
+    return [f for r in rows if r["split"] == split and r["dataset"] == dataset for f in r["fig"].get(key, [])]
+
+
+def cells(parts) -> str:
+    m = mean_scores(parts)
+    worst = min(p["balanced_accuracy"] for p in parts) if parts else None
+    return " | ".join(pct(m[k]) for k in FIGURES) + f" | {pct(worst)}"
+
+
+def tables(rows, split) -> list[str]:
+    lines = []
+    for dataset in HELD_OUT:
+        if not pooled(rows, split, dataset, (RULES[0], WITHIN)):
+            continue
+        n = len(pooled(rows, split, dataset, (RULES[0], VARIANTS[0][0])))
+        for rule in RULES:
+            lines += ["", f"**{dataset}, {split}, {rule} ({n} test sessions)**", "",
+                      "| model on the new session | accuracy | balanced | false act. on rest | gesture frames "
+                      "| worst balanced |", "|---|---:|---:|---:|---:|---:|"]
+            for name in [v for v, _ in VARIANTS] + [WITHIN] + [v for v, _ in ROTATED]:
+                lines.append(f"| {name} | {cells(pooled(rows, split, dataset, (rule, name)))} |")
+    return lines
+
+
+def headline(rows) -> list[str]:
+    lines = ["| split | dataset | rule | unchanged | from scratch | recalibrate | within | gap to within "
+             "| recalibrate: false act. | within: false act. |", "|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for split in ("tuning", "held-out"):
+        for d in HELD_OUT:
+            for rule in RULES:
+                if not pooled(rows, split, d, (rule, WITHIN)):
+                    continue
+                m = {k: mean_scores(pooled(rows, split, d, (rule, k)))
+                     for k in (VARIANTS[0][0], VARIANTS[1][0], DEFAULT_VARIANT, WITHIN)}
+                b = [m[k]["balanced_accuracy"] for k in m]
+                lines.append(f"| {split} | {d} | {rule} | {pct(b[0])} | {pct(b[1])} | {pct(b[2])} | {pct(b[3])} "
+                             f"| {100 * (b[3] - b[2]):+.1f} | {pct(m[DEFAULT_VARIANT]['false_activation'])} "
+                             f"| {pct(m[WITHIN]['false_activation'])} |")
+    return lines
+
+
+READING = (
+    "## Reading",
+    "",
+    "(Written from the committed run; the study is deterministic, so if the tables change this text must be "
+    "re-read against them.)",
+    "",
+    "READING_PLACEHOLDER",
+)
+
+
+def report(rows, minutes, smoke) -> str:
+    shifts = [s for r in rows for s in r["shifts"] if not isinstance(s, tuple)]
+    rot = [s[1] for r in rows for s in r["shifts"] if isinstance(s, tuple)]
+    lines = [
+        "# Recalibration after the armband is put on again",
+        "",
+        f"Generated by `python benchmarks/recalibration_study.py --out docs/recalibration.md` in {minutes:.0f} min "
+        f"on {os.cpu_count()} shared cores{' (SMOKE RUN: first people only)' if smoke else ''}.",
+        "",
+        "Fit on session 1 (myo-readings `-1`, Côté-Allard `training0`); on each later session, repetition 0 "
+        "(one repetition of every gesture) is the short new recording and the session's other repetitions are "
+        "scored. Figures in %, settled frames at 50 Hz, fixed-point envelope, DSM in its C kernel, no smoothing; "
+        "*false act. on rest*: rest frames predicted as a gesture; *gesture frames*: gesture frames predicted "
+        "right. Means over test sessions; *worst* is the worst session. Held-out people (declared in "
+        "benchmarks/rest_decision_study.py before any tuning): myo-readings "
+        f"{', '.join(HELD_OUT['myo-readings'])}, Côté-Allard {HELD_OUT['cote-allard'][0]}..{HELD_OUT['cote-allard'][-1]}. "
+        "The recalibration defaults (10 DSM passes, rescaled thresholds) were read off the tuning people.",
+        "",
+        "Rules: *old default* is the paper's gate `2.5 t0` with one prototype per gesture (what `train` writes "
+        "before the learned rest decision is merged); *per_gesture + 4 rest prototypes* is the rest decision "
+        "docs/rest-decision.md chose (the default flashed configuration once merged). Its thresholds are per "
+        "gesture; the paper gate's are `g t0` for every gesture: both are rescaled the same way.",
+        "",
+        "Variants: *alignment only*: the circular channel shift, nothing else; *rest level re-estimated, "
+        "thresholds rescaled*: t0 from the new repetition and every threshold times new t0 / old t0; *DSM "
+        "passes*: from the (aligned) old prototypes over the new repetition; *thresholds re-fitted*: the "
+        "rest-decision study's baseline (in-sample on the one repetition); *rest + one gesture*: the calibration "
+        "holds only rest and the first gesture (the others keep their prototypes: `--allow-missing`); "
+        f"*rotated by {ROTATION}*: the later session's channels turned by {ROTATION} electrodes (calibration "
+        "and test alike), as if the band had been put on turned.",
+        "",
+        f"Channel shift found on the real sessions: {dict(zip(*np.unique(shifts, return_counts=True))) if shifts else {}} "
+        f"(shift: count of recalibrations); on the sessions rotated by {ROTATION}: "
+        f"{dict(zip(*np.unique(rot, return_counts=True))) if rot else {}}.",
+        "",
+        "## Headline (balanced accuracy, %)",
+        "",
+        *headline(rows),
+        "",
+        *READING,
+        "",
+        "## Every variant",
+        "",
+        "### Tuning people",
+        *tables(rows, "tuning"),
+        "",
+        "### Held-out people",
+        *tables(rows, "held-out"),
+    ]
+    return "\n".join(str(x) for x in lines).replace("np.int64(", "(") + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--people", type=int, default=None, help="only the first N people of each dataset (smoke run)")
+    ap.add_argument("--save", type=Path, default=None, help="also keep the raw figures (pickle) here")
+    ap.add_argument("--report-only", type=Path, default=None, help="rewrite the report from a --save file")
+    args = ap.parse_args()
+    if args.report_only:
+        with open(args.report_only, "rb") as fh:
+            saved = pickle.load(fh)
+    else:
+        jobs = people(shared_root())
+        if args.people:
+            jobs = [j for d in HELD_OUT for j in [j for j in jobs if j[0] == d][:args.people]]
+        t0 = time.monotonic()
+        with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            rows = list(pool.map(study_person, jobs))
+        saved = dict(rows=rows, minutes=(time.monotonic() - t0) / 60, smoke=args.people)
+        if args.save:
+            with open(args.save, "wb") as fh:
+                pickle.dump(saved, fh)
+    text = report(**saved)
+    if args.out:
+        args.out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
