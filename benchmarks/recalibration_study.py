@@ -59,6 +59,8 @@ VARIANTS = (
     ("recalibrate, 40 DSM passes", RecalibrationConfig(iterations=40)),
     ("recalibrate, 3 DSM passes", RecalibrationConfig(iterations=3)),
     ("recalibrate, thresholds kept (not rescaled)", RecalibrationConfig(thresholds="keep")),
+    ("recalibrate, thresholds x min(rest, gesture ratio)", RecalibrationConfig(thresholds="rescale_min")),
+    ("recalibrate, thresholds x geometric mean of the ratios", RecalibrationConfig(thresholds="rescale_geometric")),
     ("recalibrate, then thresholds re-fitted on the repetition", "refit"),
     ("recalibrate from rest + one gesture only (default: no DSM passes)", "rest+1"),
     ("recalibrate from rest + one gesture only, forced 10 DSM passes", "rest+1 dsm"),
@@ -70,6 +72,14 @@ ROTATED = (
     (f"rotated by {ROTATION}: recalibrate", RecalibrationConfig()),
 )
 WITHIN = "within session (LORO)"
+SAME = (
+    ("same session, nothing changed: model unchanged", None),
+    ("same session, nothing changed: recalibrate", RecalibrationConfig()),
+    ("same session, nothing changed: recalibrate, thresholds x min ratio", RecalibrationConfig(thresholds="rescale_min")),
+    ("same session, nothing changed: recalibrate, thresholds x geometric mean",
+     RecalibrationConfig(thresholds="rescale_geometric")),
+    ("same session, nothing changed: recalibrate, thresholds kept", RecalibrationConfig(thresholds="keep")),
+)
 
 
 def parts_of(model: DecisionModel, feats) -> DecisionParts:
@@ -146,12 +156,24 @@ def study_person(job) -> dict:
                     model, report = run_variant(how, old, old_parts, short, short_feats, cand)
                     if report is not None and name == DEFAULT_VARIANT:
                         out["shifts"].append(report.channel_shift)
-                    if report is not None and tag:
+                    if report is not None and tag and how.align:
                         out["shifts"].append(("rot", report.channel_shift))
                     fig, _ = score_session(model, test, sessions[0].gestures, repetitions=reps[1:].tolist())
                     out["fig"].setdefault((cand.name, name), []).append(fig)
             w = within_session(sess, rule_of(cand))
             out["fig"].setdefault((cand.name, WITHIN), []).append({k: w[k] for k in FIGURES})
+        # the control, nothing changed: session 1 without its first two repetitions, recalibrated from the
+        # first, scored on the second
+        first = sessions[0]
+        reps = np.unique(first.features.repetitions)
+        base = as_decision_model(cand, subset(first.features, np.flatnonzero(~np.isin(first.features.repetitions,
+                                                                                        reps[:2]))))
+        base_feats = subset(first.features, np.flatnonzero(~np.isin(first.features.repetitions, reps[:2])))
+        short = calibration(first.features, first.features.repetitions == reps[0])
+        for name, how in SAME:
+            model, _ = run_variant(how, base, parts_of(base, base_feats), short, None, cand)
+            fig, _ = score_session(model, first, sessions[0].gestures, repetitions=[int(reps[1])])
+            out["fig"].setdefault((cand.name, name), []).append(fig)
     out["seconds"] = time.monotonic() - t0
     print(f"  {dataset} {person}: {out['seconds']:.0f} s", file=sys.stderr, flush=True)
     return out
@@ -182,7 +204,7 @@ def tables(rows, split) -> list[str]:
             lines += ["", f"**{dataset}, {split}, {rule} ({n} test sessions)**", "",
                       "| model on the new session | accuracy | balanced | false act. on rest | gesture frames "
                       "| worst balanced |", "|---|---:|---:|---:|---:|---:|"]
-            for name in [v for v, _ in VARIANTS] + [WITHIN] + [v for v, _ in ROTATED]:
+            for name in [v for v, _ in VARIANTS] + [WITHIN] + [v for v, _ in ROTATED] + [v for v, _ in SAME]:
                 lines.append(f"| {name} | {cells(pooled(rows, split, dataset, (rule, name)))} |")
     return lines
 
@@ -210,8 +232,82 @@ READING = (
     "(Written from the committed run; the study is deterministic, so if the tables change this text must be "
     "re-read against them.)",
     "",
-    "READING_PLACEHOLDER",
+    "**What closes the gap: the DSM passes from the old prototypes.** Balanced accuracy, points over the "
+    "old model unchanged, for the default rule (per_gesture + 4 rest prototypes) / the paper gate:",
+    "",
+    "STEPS_TABLE",
+    "",
+    "* **DSM passes** over the one new repetition, starting from the old prototypes, do nearly all of it "
+    "(+3 to +13 points). 3, 10 and 40 passes are within 1-2 points of each other (Côté-Allard: identical); "
+    "10 is kept: on the tuning people 3 passes are 0.4-1.5 points higher on myo-readings but with more false "
+    "activations (7.7 against 6.6 % for the default rule), and 40 are lower.",
+    "* **Re-estimating the rest level and rescaling the thresholds** by new t0 / old t0 matters for the paper "
+    "gate, whose single threshold `2.5 t0` is what rejects weak gestures (+2.4 and +3.2 on the tuning "
+    "people, on top of DSM +3.2 and +3.4), and hardly for the per-gesture thresholds (+0.1 to +1.5). It is "
+    "not free: on the Côté-Allard held-out people it costs the paper gate 1.1-1.2 points, and in the control "
+    "(below) the rest level of one repetition can be far from the session's. Re-fitting the per-gesture "
+    "thresholds on the repetition instead (the rest-decision study's baseline) buys balanced accuracy with "
+    "false activations (myo-readings held-out: 89.0 % at 8.5 %, tuning 84.0 % at 8.0 %): one repetition of "
+    "rest is too little to set thresholds, as docs/rest-decision.md found; the command does not offer it.",
+    "* **Alignment** never fired on the real sessions (shift 0 in all 88 recalibrations, as the issue's quick "
+    "check predicted), and found the shift every time on the sessions turned by 3 electrodes, where it is "
+    "worth 2-20 points over recalibrating without it (the DSM passes partly relearn a turned band, "
+    "not fully: Côté-Allard tuning 75.8 against 95.6 %). Cheap insurance, as the issue says. With one gesture "
+    "besides rest it picked wrong shifts in a first run of this study (rest + one gesture fell to 35 %), so "
+    "it now needs two gestures besides rest and otherwise keeps shift 0.",
+    "",
+    "**The issue's target** (after recalibration with one repetition of each gesture, balanced accuracy within "
+    "5 points of the within-session figure, clearly above the old model unchanged and a model from scratch on "
+    "the same repetition), for the default rule:",
+    "",
+    "* Côté-Allard, tuning and held-out: met for the first two parts (95.6 against 94.3 % within; 94.8 "
+    "against 97.2 %) and clearly above unchanged (+3.5, +5.1), but only just above from scratch on the "
+    "held-out people (94.8 against 94.2 %).",
+    "* myo-readings held-out (one person): within 4.1 points (84.3 against 88.4 %) with the same false "
+    "activations (2.4 against 2.6 %), 10 points above unchanged -- **but below from scratch in balanced "
+    "accuracy** (88.4 %), which pays for it with three times the false activations (7.2 %). The paper "
+    "gate there: 86.6 against 91.5 % within (4.9 points), from scratch 90.4 % at 4.5 %.",
+    "* myo-readings tuning: **not met** -- 83.9 against 89.8 % within (5.9 points) and false activations "
+    "6.6 % against 1.8 %; above unchanged (+14.5) and from scratch (+5.0, which has 13.3 % false "
+    "activations). The false activations come with the DSM passes (2.5 -> 6.2 %) and none of the threshold "
+    "variants tried (re-fitted, the larger of re-fitted and rescaled, rescaled by the gesture amplitude ratio) "
+    "brought them down without losing the gain: one repetition of rest is not enough to re-learn the rest "
+    "boundary. A longer rest recording in the calibration is the obvious next step (not measured here).",
+    "",
+    "**Rest + one gesture** (`--allow-missing`) is not a recalibration: it re-estimates the rest level and "
+    "keeps the other prototypes, which is worth 0.2-3 points (the step above); forcing DSM passes with the "
+    "other gestures absent is mixed (myo-readings -2.8 / +0.9, Côté-Allard +0.7), so by default it makes none.",
+    "",
+    "**The control, nothing changed** (recalibrating from a repetition of the same session): mostly +1.7 to "
+    "+4 points, because one more repetition is one more repetition, but it can go badly wrong: on the held-out "
+    "myo-readings person the default rule falls from 82.4 to 38.7 % (its rest repetition's level rescales the "
+    "thresholds up and the gestures are rejected) and the Côté-Allard held-out paper gate loses 1.9 points. "
+    "On the bundled demo (model from repetitions 0-3, calibration 4, scored on 5) the paper gate falls from "
+    "81.6 to 57.7 %. Recalibrate after the band was put on again, not as a routine top-up.",
 )
+
+
+STEPS = (("alignment", "alignment only"), ("rest level re-estimated, thresholds rescaled",
+                                           "rest level re-estimated, thresholds rescaled"),
+         (f"{DEFAULT_ITERATIONS} DSM passes", f"{DEFAULT_ITERATIONS} DSM passes only"),
+         ("all four (recalibrate)", DEFAULT_VARIANT))
+
+
+def steps_table(rows) -> list[str]:
+    """Each step's balanced accuracy over the old model unchanged: default rule / paper gate."""
+    places = [(split, d) for split in ("tuning", "held-out") for d in HELD_OUT if pooled(rows, split, d, (RULES[0], WITHIN))]
+    lines = ["| step alone | " + " | ".join(f"{d} {split}" for split, d in places) + " |",
+             "|---|" + "---:|" * len(places)]
+    for label, name in STEPS:
+        cells = []
+        for split, d in places:
+            gain = []
+            for rule in (RULES[1], RULES[0]):
+                base = mean_scores(pooled(rows, split, d, (rule, VARIANTS[0][0])))["balanced_accuracy"]
+                gain.append(f"{100 * (mean_scores(pooled(rows, split, d, (rule, name)))['balanced_accuracy'] - base):+.1f}")
+            cells.append(" / ".join(gain))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def report(rows, minutes, smoke) -> str:
@@ -243,7 +339,9 @@ def report(rows, minutes, smoke) -> str:
         "rest-decision study's baseline (in-sample on the one repetition); *rest + one gesture*: the calibration "
         "holds only rest and the first gesture (the others keep their prototypes: `--allow-missing`); "
         f"*rotated by {ROTATION}*: the later session's channels turned by {ROTATION} electrodes (calibration "
-        "and test alike), as if the band had been put on turned.",
+        "and test alike), as if the band had been put on turned. *Same session, nothing changed* (the control): "
+        "the model fitted on session 1 without its first two repetitions, recalibrated from the first and "
+        "scored on the second -- no re-donning in between.",
         "",
         f"Channel shift found on the real sessions: {dict(zip(*np.unique(shifts, return_counts=True))) if shifts else {}} "
         f"(shift: count of recalibrations); on the sessions rotated by {ROTATION}: "
@@ -253,7 +351,7 @@ def report(rows, minutes, smoke) -> str:
         "",
         *headline(rows),
         "",
-        *READING,
+        *[x for line in READING for x in (steps_table(rows) if line == "STEPS_TABLE" else [line])],
         "",
         "## Every variant",
         "",

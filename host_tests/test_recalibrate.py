@@ -220,3 +220,18 @@ def test_the_paper_gate_follows_the_new_rest_level(demo_split):
     new, report = recalibrate(model, match_gestures(model, load_sources([paths["cal"]]), "cal"))
     assert new.gate.gain == model.gate.gain
     assert new.gate.threshold == pytest.approx(model.gate.threshold * report.rest_ratio)
+
+
+def test_one_gesture_besides_rest_does_not_decide_the_rotation(myo_person):
+    """One pattern alone matched a wrong shift in the study: the shift needs two gestures besides rest."""
+    model, short = myo_person
+    keep = np.isin(short.labels, [short.gestures.index("rest"), short.gestures.index(model.gestures[1])])
+    with pytest.warns(UserWarning, match="lacks"):
+        matched = match_gestures(model, rotated(short.subset(keep), 3), "cal", allow_missing=True)
+    new, report = recalibrate(model, matched)
+    assert not report.shift_decided and report.channel_shift == 0 and report.iterations == 0
+    two = np.isin(short.labels, [short.gestures.index(g) for g in ("rest", model.gestures[1], model.gestures[2])])
+    with pytest.warns(UserWarning, match="lacks"):
+        matched = match_gestures(model, rotated(short.subset(two), 3), "cal", allow_missing=True)
+    _, report = recalibrate(model, matched)
+    assert report.shift_decided and report.channel_shift == 3

@@ -375,7 +375,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
 
 @main.command()
 @click.argument("model_dir", type=click.Path(path_type=Path))
-@click.argument("sources", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.argument("sources", nargs=-1, required=True, metavar="CALIBRATION_SOURCE...", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path),
               help="Model directory to write (model.json, generated/, firmware/), as train writes it.")
 @click.option("--force", is_flag=True, help="Replace --out if it exists. " + FORCE_HELP)
@@ -399,7 +399,7 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
     """Adapt MODEL_DIR's model to a short new recording (the armband put on again); write it to --out.
 
     \b
-    SOURCES: the new calibration (as little as one repetition of each
+    CALIBRATION_SOURCE: the new recording (as little as one repetition of each
     gesture). The new model: the armband's rotation aligned (the circular
     channel shift that best matches the old prototypes), the rest level and
     gesture magnitudes re-estimated, the prototypes moved by DSM passes over

@@ -12,8 +12,9 @@ Four steps, each measured in docs/recalibration.md (benchmarks/recalibration_stu
    (its prototype columns are rolled by k), so the firmware reads the
    channels as they come and nothing in the generated C changes; the
    magnitude (a mean over channels) and every normalisation are
-   rotation-invariant. With no gesture but rest in the new recording the
-   shift cannot be decided: k = 0, and the report says so.
+   rotation-invariant. With fewer than two gestures besides rest in the new
+   recording the shift is not decided (one pattern alone matched a wrong
+   shift in the study): k = 0, and the report says so.
 2. **Rest level and gesture magnitudes** are re-estimated from the new
    frames (means, as :meth:`RestGate.fit` computes them). A gesture absent
    from the new recording keeps its old magnitude times the amplitude
@@ -22,9 +23,10 @@ Four steps, each measured in docs/recalibration.md (benchmarks/recalibration_stu
    since taking it off and on changes the skin contact of every electrode.
 3. **Prototypes**: DSM passes over the new frames starting from the
    (aligned) old prototypes -- DSM is incremental, the paper's R4
-   (:func:`myogen.decision.refine_prototypes`). Prototypes of gestures the
-   new recording lacks are kept as they were (aligned): nothing new is
-   known about them.
+   (:func:`myogen.decision.refine_prototypes`). When the new recording lacks
+   some gestures (``--allow-missing``) no passes are made unless asked for,
+   and the prototypes of absent gestures are kept as they were (aligned)
+   in any case: nothing new is known about them.
 4. **Thresholds** (:func:`recalibrated_thresholds`, the one place): carried
    over from the old model and rescaled by the new/old rest magnitude ratio.
    For the paper's gate (``g * t0``) that is exactly the gate with the new
@@ -58,7 +60,12 @@ from .recording import Recording, settle_mask
 
 #: DSM passes over the new recording (docs/recalibration.md: 10 passes from the old prototypes)
 DEFAULT_ITERATIONS = 10
-THRESHOLD_RULES = ("rescale", "keep")
+#: how the thresholds follow the band: by the rest ratio, the smaller of the rest and gesture ratios,
+#: their geometric mean, or not at all (docs/recalibration.md compares them)
+THRESHOLD_RULES = ("rescale", "rescale_min", "rescale_geometric", "keep")
+#: gestures (besides rest) the rotation is decided from: one pattern alone matches a wrong shift too often
+#: (docs/recalibration.md, rest + one gesture)
+MIN_ALIGN_GESTURES = 2
 
 
 @dataclass(frozen=True)
@@ -124,7 +131,8 @@ class Report:
     shift_decided: bool = False
     shift_costs: list = field(default_factory=list)  # per k, the pattern distance (None when undecided)
     amplitude_ratio: float = 1.0  # present gestures, new / old magnitude
-    rest_ratio: float = 1.0  # new / old rest magnitude (the thresholds' factor)
+    rest_ratio: float = 1.0  # new / old rest magnitude
+    threshold_ratio: float = 1.0  # what the thresholds were multiplied by
     kept_gestures: list = field(default_factory=list)  # absent from the calibration: prototypes kept
     iterations: int = 0
     frames: int = 0
@@ -152,9 +160,9 @@ def shift_costs(prototypes: np.ndarray, prototype_labels: np.ndarray, x: np.ndar
                 rest_index: int | None) -> list[float] | None:
     """Per shift k: mean over the new recording's gestures (not rest) of the cosine distance between
     the gesture's new mean and the nearest old prototype of that gesture, rolled by k. None when
-    the recording holds no gesture but rest (the shift cannot be decided)."""
+    the recording holds fewer than MIN_ALIGN_GESTURES gestures besides rest (the shift cannot be decided)."""
     gestures = [c for c in np.unique(y).tolist() if c != rest_index and np.any(prototype_labels == c)]
-    if not gestures:
+    if len(gestures) < MIN_ALIGN_GESTURES:
         return None
     d = prototypes.shape[1]
     means = _unit(np.array([x[y == c].mean(axis=0) for c in gestures]))
@@ -196,17 +204,29 @@ def recalibrated_magnitudes(old: np.ndarray, new: dict[int, float], ratio: float
 
 
 # -- step 4: thresholds (the one place that decides them) ----------------------------------------
-def recalibrated_thresholds(thresholds: np.ndarray | None, rest_ratio: float, rule: str = "rescale"):
-    """The rest decision's thresholds after recalibration.
+def threshold_ratio(rest_ratio: float, gesture_ratio: float, rule: str = "rescale") -> float:
+    """The factor the thresholds are multiplied by (see THRESHOLD_RULES)."""
+    if rule == "keep":
+        return 1.0
+    if rule == "rescale_min":
+        return min(rest_ratio, gesture_ratio)
+    if rule == "rescale_geometric":
+        return math.sqrt(rest_ratio * gesture_ratio)
+    return rest_ratio
 
-    ``rescale``: the old thresholds times the new/old rest magnitude ratio
-    (``None``, the paper's gate ``g * t0``, stays None: with the new t0 it is
-    the same rescaling); ``keep``: unchanged. Re-fitting on the short new
-    recording is deliberately not a rule here (docs/recalibration.md).
+
+def recalibrated_thresholds(thresholds: np.ndarray | None, ratio: float, rule: str = "rescale"):
+    """The rest decision's thresholds after recalibration: the old ones times ``ratio``
+    (:func:`threshold_ratio`); ``keep``: unchanged. ``None``, the paper's gate ``g * t0``, stays None: the
+    gate then follows the new t0 (the gain is adjusted in :func:`recalibrated_gate` when the ratio is not
+    the rest ratio). Re-fitting on the short new recording is deliberately not a rule here
+    (docs/recalibration.md).
     """
-    if thresholds is None or rule == "keep":
-        return None if thresholds is None else np.asarray(thresholds, dtype=np.float64).copy()
-    return np.asarray(thresholds, dtype=np.float64) * rest_ratio
+    if thresholds is None:
+        return None
+    if rule == "keep":
+        return np.asarray(thresholds, dtype=np.float64).copy()
+    return np.asarray(thresholds, dtype=np.float64) * ratio
 
 
 # -- the core --------------------------------------------------------------------------------
@@ -228,8 +248,8 @@ def recalibrate_parts(parts: DecisionParts, cal: Calibration, normalization: str
         report.shift_decided = costs is not None
         report.channel_shift = best_shift(costs)
         if costs is None:
-            report.notes.append("the calibration holds no gesture but rest: the rotation cannot be decided, "
-                                "channel shift 0 kept")
+            report.notes.append(f"the calibration holds fewer than {MIN_ALIGN_GESTURES} gestures besides rest: "
+                                "the rotation cannot be decided, channel shift 0 kept")
         protos = rotate_channels(protos, report.channel_shift)
     else:
         report.notes.append("rotation alignment skipped (--no-align)")
@@ -243,7 +263,8 @@ def recalibrate_parts(parts: DecisionParts, cal: Calibration, normalization: str
         if rest is not None:
             rest_mag = float(new_mag[rest])
             report.rest_ratio = rest_mag / parts.rest_magnitude if parts.rest_magnitude > 0 else 1.0
-    thresholds = recalibrated_thresholds(parts.thresholds, report.rest_ratio, config.thresholds)
+    report.threshold_ratio = threshold_ratio(report.rest_ratio, report.amplitude_ratio, config.thresholds)
+    thresholds = recalibrated_thresholds(parts.thresholds, report.threshold_ratio, config.thresholds)
     absent = [c for c in np.unique(labels).tolist() if c not in cal.present]
     report.kept_gestures = absent
     if iterations > 0:
@@ -338,15 +359,16 @@ def model_parts(model: Model) -> DecisionParts:
                          None if th is None else np.asarray(th, dtype=np.float64))
 
 
-def recalibrated_gate(gate: RestGate, parts: DecisionParts, config: RecalibrationConfig) -> RestGate:
-    """The gate with the new rest level and magnitudes; thresholds as :func:`recalibrated_thresholds` says."""
+def recalibrated_gate(gate: RestGate, parts: DecisionParts, ratio: float, rest_ratio: float) -> RestGate:
+    """The gate with the new rest level and magnitudes; thresholds as :func:`recalibrated_thresholds` says
+    (``ratio``: the thresholds' factor, ``rest_ratio``: new / old t0)."""
     changes = dict(rest_magnitude=float(parts.rest_magnitude),
                    gesture_magnitude=tuple(float(v) for v in parts.gesture_magnitude))
     if parts.thresholds is not None:
         changes["thresholds"] = tuple(float(v) for v in parts.thresholds)
-    elif config.thresholds == "keep" and gate.enabled and parts.rest_magnitude > 0:
-        # the paper's gate with its old threshold kept: the gain absorbs the new rest level
-        changes["gain"] = float(np.clip(gate.threshold / parts.rest_magnitude, *GAIN_RANGE))
+    elif gate.enabled and parts.rest_magnitude > 0 and not math.isclose(ratio, rest_ratio):
+        # the paper's gate g * t0 with a factor other than the rest ratio: the gain absorbs the difference
+        changes["gain"] = float(np.clip(gate.threshold * ratio / parts.rest_magnitude, *GAIN_RANGE))
     return dataclasses.replace(gate, **changes)
 
 
@@ -363,7 +385,7 @@ def recalibrate(model: Model, rec: Recording, config: RecalibrationConfig | None
     trained = training_config(model)
     lr = trained.learning_rate if config.learning_rate is None else config.learning_rate
     parts, report = recalibrate_parts(model_parts(model), cal, model.normalization, config, lr)
-    gate = recalibrated_gate(model.gate, parts, config)
+    gate = recalibrated_gate(model.gate, parts, report.threshold_ratio, report.rest_ratio)
     parameters = {**model.parameters, "recalibration": {
         "channel_shift": report.channel_shift, "shift_decided": report.shift_decided, "align": config.align,
         "iterations": report.iterations, "learning_rate": lr, "reestimate": config.reestimate,
