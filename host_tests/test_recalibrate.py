@@ -16,7 +16,7 @@ from myogen.metrics import balanced_accuracy
 from myogen.model import load_model
 from myogen.pipeline import TrainingConfig, compute_envelope, extract_features, fit_model
 from myogen.recalibrate import (RecalibrationConfig, match_gestures, recalibrate, recalibrated_thresholds,
-                                rotate_channels)
+                                rotate_channels, threshold_ratio)
 from myogen.recording import Recording, settle_mask
 
 
@@ -207,19 +207,31 @@ def test_only_rest_cannot_decide_the_rotation(demo_split):
     assert new.gate.rest_magnitude != model.gate.rest_magnitude
 
 
-def test_thresholds_are_rescaled_by_the_rest_ratio():
+def test_thresholds_are_rescaled_by_the_ratio():
     th = np.array([0.0, 4.0, 6.0])
     np.testing.assert_allclose(recalibrated_thresholds(th, 1.5), [0.0, 6.0, 9.0])
     np.testing.assert_allclose(recalibrated_thresholds(th, 1.5, "keep"), th)
-    assert recalibrated_thresholds(None, 1.5) is None  # the paper's gate: g x the new t0
+    assert recalibrated_thresholds(None, 1.5) is None  # the paper's gate: through the new t0 and its gain
+    # the default follows the smaller of the rest and gesture ratios: a loud rest repetition cannot lift
+    # the thresholds above the gestures
+    assert threshold_ratio(1.6, 1.05, "rescale_min") == 1.05
+    assert threshold_ratio(0.8, 1.05, "rescale_min") == 0.8
+    assert threshold_ratio(1.6, 1.05, "rescale") == 1.6
+    assert threshold_ratio(1.6, 1.05, "keep") == 1.0
+    assert threshold_ratio(4.0, 1.0, "rescale_geometric") == 2.0
 
 
-def test_the_paper_gate_follows_the_new_rest_level(demo_split):
+@pytest.mark.parametrize("rule", ["rescale_min", "rescale", "keep"])
+def test_the_paper_gate_threshold_follows_the_ratio(demo_split, rule):
     root, paths = demo_split
     model = load_model(root / "model")
-    new, report = recalibrate(model, match_gestures(model, load_sources([paths["cal"]]), "cal"))
-    assert new.gate.gain == model.gate.gain
-    assert new.gate.threshold == pytest.approx(model.gate.threshold * report.rest_ratio)
+    new, report = recalibrate(model, match_gestures(model, load_sources([paths["cal"]]), "cal"),
+                              RecalibrationConfig(thresholds=rule))
+    assert new.gate.rest_magnitude != model.gate.rest_magnitude
+    expected = threshold_ratio(report.rest_ratio, report.amplitude_ratio, rule)
+    assert new.gate.threshold == pytest.approx(model.gate.threshold * expected, rel=1e-12)
+    if rule == "rescale":
+        assert new.gate.gain == model.gate.gain  # g x the new t0
 
 
 def test_one_gesture_besides_rest_does_not_decide_the_rotation(myo_person):

@@ -404,7 +404,8 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
     channel shift that best matches the old prototypes), the rest level and
     gesture magnitudes re-estimated, the prototypes moved by DSM passes over
     the new frames starting from the old ones, the rest thresholds carried
-    over rescaled by the new/old rest level. The old model is not changed.
+    over, times the smaller of the rest and gesture amplitude ratios
+    (docs/recalibration.md measures each step). The old model is not changed.
     Same layout as train, so predict, generate and verify work on --out.
     """
     from .importers import load_sources

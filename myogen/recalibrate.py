@@ -27,11 +27,15 @@ Four steps, each measured in docs/recalibration.md (benchmarks/recalibration_stu
    some gestures (``--allow-missing``) no passes are made unless asked for,
    and the prototypes of absent gestures are kept as they were (aligned)
    in any case: nothing new is known about them.
-4. **Thresholds** (:func:`recalibrated_thresholds`, the one place): carried
-   over from the old model and rescaled by the new/old rest magnitude ratio.
-   For the paper's gate (``g * t0``) that is exactly the gate with the new
-   rest level. Re-fitting them on the new recording is not offered: the
-   study shows that one repetition of rest is too little (false activations
+4. **Thresholds** (:func:`threshold_ratio` and :func:`recalibrated_thresholds`,
+   the one place): carried over from the old model and multiplied by the
+   smaller of the rest ratio (new / old t0) and the gestures' amplitude
+   ratio. A threshold sits between rest and the weak gestures; following
+   rest alone, a loud rest repetition (x1.6 on one person) lifted it above
+   the gestures. On the tuning people the smaller ratio ties or beats the
+   rest ratio everywhere. For the paper's gate (``g * t0``) the gain absorbs
+   the difference from the rest ratio. Re-fitting them on the new recording
+   is not offered: one repetition of rest is too little (false activations
    rise several-fold).
 
 The core works on plain arrays (:class:`DecisionParts`) so that the study can
@@ -79,7 +83,7 @@ class RecalibrationConfig:
     iterations: int | None = None
     learning_rate: float | None = None  # None: the model's own
     reestimate: bool = True  # rest level and gesture magnitudes from the new frames
-    thresholds: str = "rescale"  # "rescale" (by the new/old rest level) or "keep"
+    thresholds: str = "rescale_min"  # THRESHOLD_RULES; the default never raises them faster than the gestures
     seed: int = 0
 
     def passes(self, complete: bool) -> int:
