@@ -453,7 +453,8 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
     click.echo(f"model: {out_dir / 'model.json'} recalibrated from {model_dir} ({len(model.gestures)} gestures, "
                f"{len(model.prototypes)} prototypes)")
     click.echo(f"calibration: {report.frames} frames; {shift}; rest level x{report.rest_ratio:.3g}, "
-               f"gestures x{report.amplitude_ratio:.3g}; {report.iterations} DSM passes{kept}")
+               f"gestures x{report.amplitude_ratio:.3g}, thresholds x{report.threshold_ratio:.3g}; "
+               f"{report.iterations} DSM passes{kept}")
     for line in written_lines(out_dir, fixed, firmware):
         click.echo(line)
 
