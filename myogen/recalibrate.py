@@ -56,7 +56,7 @@ from .decision import refine_prototypes
 from .envelope import LowpassDesign
 from .errors import DataError, ParameterError
 from .limits import MAX_PRESENTATIONS, MIN_LEARNING_RATE
-from .model import Model
+from .model import PROVENANCE_NAMES, Model
 from .normalization import normalize
 from .pipeline import TrainingConfig, compute_envelope, feature_step
 from .proportional import GAIN_RANGE, RestGate, magnitude
@@ -396,8 +396,9 @@ def recalibrate(model: Model, rec: Recording, config: RecalibrationConfig | None
         "thresholds": config.thresholds, "seed": config.seed, "recalibrated_from": model.content_hash(),
         "previous": model.parameters.get("recalibration"),
     }}
+    # the old model's data, without file names (the model id never depends on where the data was)
     new_provenance = {**(provenance or {}), "recalibration_of": {
-        k: v for k, v in model.provenance.items() if k not in ("recalibration_of",)}}
+        k: v for k, v in model.provenance.items() if k not in PROVENANCE_NAMES}}
     new = dataclasses.replace(model, prototypes=parts.prototypes, gate=gate, parameters=parameters,
                               provenance=new_provenance, evaluation={"recalibration": report.to_dict()})
     return new, report
