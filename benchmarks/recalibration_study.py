@@ -74,6 +74,10 @@ ROTATED = (
     (f"rotated by {ROTATION}: recalibrate", RecalibrationConfig()),
 )
 WITHIN = "within session (LORO)"
+TWO_REPS = (
+    ("two repetitions: old model unchanged (scored on repetitions 2..)", None),
+    ("two repetitions: recalibrate (scored on repetitions 2..)", RecalibrationConfig()),
+)
 SAME = (
     ("same session, nothing changed: model unchanged", None),
     ("same session, nothing changed: recalibrate", RecalibrationConfig()),
@@ -163,6 +167,14 @@ def study_person(job) -> dict:
                         out["shifts"].append(("rot", report.channel_shift))
                     fig, _ = score_session(model, test, sessions[0].gestures, repetitions=reps[1:].tolist())
                     out["fig"].setdefault((cand.name, name), []).append(fig)
+            # more calibration: the first two repetitions, scored (with the unchanged model) on the others
+            f2 = sess.features
+            reps2 = np.unique(f2.repetitions)
+            two = calibration(f2, np.isin(f2.repetitions, reps2[:2]))
+            for name, how in TWO_REPS:
+                model, _ = run_variant(how, old, old_parts, two, None, cand)
+                fig, _ = score_session(model, sess, sessions[0].gestures, repetitions=reps2[2:].tolist())
+                out["fig"].setdefault((cand.name, name), []).append(fig)
             w = within_session(sess, rule_of(cand))
             out["fig"].setdefault((cand.name, WITHIN), []).append({k: w[k] for k in FIGURES})
         # the control, nothing changed: session 1 without its first two repetitions, recalibrated from the
@@ -207,7 +219,8 @@ def tables(rows, split) -> list[str]:
             lines += ["", f"**{dataset}, {split}, {rule} ({n} test sessions)**", "",
                       "| model on the new session | accuracy | balanced | false act. on rest | gesture frames "
                       "| worst balanced |", "|---|---:|---:|---:|---:|---:|"]
-            for name in [v for v, _ in VARIANTS] + [WITHIN] + [v for v, _ in ROTATED] + [v for v, _ in SAME]:
+            for name in ([v for v, _ in VARIANTS] + [WITHIN] + [v for v, _ in TWO_REPS] + [v for v, _ in ROTATED]
+                         + [v for v, _ in SAME]):
                 lines.append(f"| {name} | {cells(pooled(rows, split, dataset, (rule, name)))} |")
     return lines
 
@@ -282,7 +295,9 @@ READING = (
     "activations). The false activations come with the DSM passes (2.5 -> 6.2 %) and none of the threshold "
     "variants tried (re-fitted, the larger of re-fitted and rescaled, rescaled by the gesture amplitude ratio) "
     "brought them down without losing the gain: one repetition of rest is not enough to re-learn the rest "
-    "boundary. A longer rest recording in the calibration is the obvious next step (not measured here).",
+    "boundary. A second repetition (`--repetitions 2`, scored on the remaining ones) brings them to 4.7 % at "
+    "83.2 % (the unchanged model on those repetitions: 68.8 %), and lifts the held-out people to 86.5 and "
+    "97.5 %: more calibration helps, slowly; a longer rest recording is the obvious next thing to measure.",
     "",
     "**Rest + one gesture** (`--allow-missing`) is not a recalibration: it re-estimates the rest level and "
     "keeps the other prototypes, which is worth 0 to +3.5 points (the step above); forcing DSM passes with "
@@ -355,7 +370,8 @@ def report(rows, minutes, smoke) -> str:
         f"*rotated by {ROTATION}*: the later session's channels turned by {ROTATION} electrodes (calibration "
         "and test alike), as if the band had been put on turned. *Same session, nothing changed* (the control): "
         "the model fitted on session 1 without its first two repetitions, recalibrated from the first and "
-        "scored on the second -- no re-donning in between.",
+        "scored on the second -- no re-donning in between. *Two repetitions*: the calibration is the first two "
+        "repetitions of the later session (`--repetitions 2`), scored on the others.",
         "",
         f"Channel shift found on the real sessions: {dict(zip(*np.unique(shifts, return_counts=True))) if shifts else {}} "
         f"(shift: count of recalibrations); on the sessions rotated by {ROTATION}: "
