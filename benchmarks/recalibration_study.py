@@ -293,7 +293,8 @@ READING = (
     "* myo-readings tuning: **not met** -- 83.9 against 89.8 % within (5.9 points) and false activations "
     "6.6 % against 1.8 %; above unchanged (+14.6) and from scratch (+5.0, which has 13.3 % false "
     "activations). The false activations come with the DSM passes (2.5 -> 6.2 %) and none of the threshold "
-    "variants tried (re-fitted, the larger of re-fitted and rescaled, rescaled by the gesture amplitude ratio) "
+    "variants tried (re-fitted, the geometric mean; outside these tables the larger of re-fitted and "
+    "rescaled, and the gesture amplitude ratio alone) "
     "brought them down without losing the gain: one repetition of rest is not enough to re-learn the rest "
     "boundary. A second repetition (`--repetitions 2`, scored on the remaining ones) brings them to 4.7 % at "
     "83.2 % (the unchanged model on those repetitions: 68.8 %), and lifts the held-out people to 86.5 and "
@@ -336,6 +337,11 @@ def steps_table(rows) -> list[str]:
     return lines
 
 
+def tally(values) -> str:
+    ks, counts = np.unique(np.asarray(values, dtype=np.int64), return_counts=True)
+    return ", ".join(f"shift {int(k)}: {int(c)}" for k, c in zip(ks, counts)) or "none"
+
+
 def report(rows, minutes, smoke) -> str:
     shifts = [s for r in rows for s in r["shifts"] if not isinstance(s, tuple)]
     rot = [s[1] for r in rows for s in r["shifts"] if isinstance(s, tuple)]
@@ -373,9 +379,8 @@ def report(rows, minutes, smoke) -> str:
         "scored on the second -- no re-donning in between. *Two repetitions*: the calibration is the first two "
         "repetitions of the later session (`--repetitions 2`), scored on the others.",
         "",
-        f"Channel shift found on the real sessions: {dict(zip(*np.unique(shifts, return_counts=True))) if shifts else {}} "
-        f"(shift: count of recalibrations); on the sessions rotated by {ROTATION}: "
-        f"{dict(zip(*np.unique(rot, return_counts=True))) if rot else {}}.",
+        f"Channel shift found on the real sessions: {tally(shifts)} (shift: how many recalibrations found it); "
+        f"on the sessions rotated by {ROTATION}: {tally(rot)}.",
         "",
         "## Headline (balanced accuracy, %)",
         "",
@@ -391,7 +396,7 @@ def report(rows, minutes, smoke) -> str:
         "### Held-out people",
         *tables(rows, "held-out"),
     ]
-    return "\n".join(str(x) for x in lines).replace("np.int64(", "(") + "\n"
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
