@@ -76,6 +76,9 @@ def demo_split(tmp_path_factory):
         paths[name] = save_npz(rec.subset(np.isin(rec.repetitions, reps)), root / f"{name}.npz")
     result = run_cli("train", paths["old"], "--out", root / "model", "--no-cv", "--no-firmware", "-q")
     assert result.exit_code == 0, result.output
+    result = run_cli("train", paths["old"], "--out", root / "model-gain", "--rule", "gain",
+                     "--no-cv", "--no-firmware", "-q")
+    assert result.exit_code == 0, result.output
     return root, paths
 
 
@@ -224,7 +227,7 @@ def test_thresholds_are_rescaled_by_the_ratio():
 @pytest.mark.parametrize("rule", ["rescale_min", "rescale", "keep"])
 def test_the_paper_gate_threshold_follows_the_ratio(demo_split, rule):
     root, paths = demo_split
-    model = load_model(root / "model")
+    model = load_model(root / "model-gain")
     new, report = recalibrate(model, match_gestures(model, load_sources([paths["cal"]]), "cal"),
                               RecalibrationConfig(thresholds=rule))
     assert new.gate.rest_magnitude != model.gate.rest_magnitude
@@ -247,3 +250,20 @@ def test_one_gesture_besides_rest_does_not_decide_the_rotation(myo_person):
         matched = match_gestures(model, rotated(short.subset(two), 3), "cal", allow_missing=True)
     _, report = recalibrate(model, matched)
     assert report.shift_decided and report.channel_shift == 3
+
+
+@pytest.mark.parametrize("rule", ["rescale_min", "rescale", "keep"])
+def test_per_gesture_thresholds_follow_the_ratio(demo_split, rule):
+    """The learned rule's thresholds (one per gesture) are carried over, times the threshold ratio."""
+    import dataclasses
+
+    root, paths = demo_split
+    model = load_model(root / "model")
+    assert model.gate.rule == "per_gesture"
+    old = tuple(0.0 if g == model.gate.rest_index else 2.0 + i for i, g in enumerate(range(len(model.gestures))))
+    model = dataclasses.replace(model, gate=dataclasses.replace(model.gate, thresholds=old))
+    new, report = recalibrate(model, match_gestures(model, load_sources([paths["cal"]]), "cal"),
+                              RecalibrationConfig(thresholds=rule))
+    ratio = threshold_ratio(report.rest_ratio, report.amplitude_ratio, rule)
+    assert new.gate.rule == "per_gesture"
+    assert new.gate.thresholds == pytest.approx([t * ratio for t in old], rel=1e-12)
