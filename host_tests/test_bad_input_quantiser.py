@@ -47,9 +47,9 @@ def test_train_refuses_gate_options_the_firmware_cannot_hold(tmp_path, case):
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
-    """model.json of the bundled demo, trained with the defaults."""
+    """model.json of the bundled demo, trained with the paper's gate (its --gain is what these cases vary)."""
     out = tmp_path_factory.mktemp("trained") / "model"
-    result = run_cli("train", "--out", out, "--no-firmware", "--no-cv", "--quiet")
+    result = run_cli("train", "--out", out, "--rule", "gain", "--no-firmware", "--no-cv", "--quiet")
     assert result.exit_code == 0, result.output
     return out / "model.json"
 
@@ -140,6 +140,7 @@ def test_generate_warns_when_the_gate_always_rests(tmp_path, trained):
 
 
 def test_train_warns_when_a_legal_gain_makes_the_gate_always_rest(tmp_path):
-    result = run_cli("train", "--out", tmp_path / "model", "--no-firmware", "--no-cv", "--gain", "1000")
+    result = run_cli("train", "--out", tmp_path / "model", "--rule", "gain", "--no-firmware", "--no-cv",
+                     "--gain", "1000")
     assert_warned(result, "--gain 1000", "always outputs rest")
     shutil.rmtree(tmp_path / "model")

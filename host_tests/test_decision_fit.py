@@ -101,7 +101,8 @@ def test_rule_gain_reproduces_todays_demo_model(tmp_path):
     result = run_cli("train", "--out", out, "--rule", "gain", "--no-cv", "--no-firmware", "--quiet")
     assert result.exit_code == 0, result.output
     written = json.loads((out / "model.json").read_text())
-    assert written["gate"]["rule"] == "gain" and written["gate"]["thresholds"] is None
+    # the paper's gate is written as before (no rule/thresholds keys): its model id does not change
+    assert "rule" not in written["gate"] and "thresholds" not in written["gate"]
     assert _paper_part(written) == PAPER_DEMO_DIGEST
     # and it reads back as the same model
     assert Model.from_dict(written).to_json() == (out / "model.json").read_text()
