@@ -33,8 +33,9 @@ from myogen.knn import nearest_index
 from myogen.normalization import normalize
 from myogen.pipeline import TrainingConfig
 from myogen.proportional import magnitude
-from myogen.recalibrate import (DEFAULT_ITERATIONS, Calibration, DecisionParts, RecalibrationConfig,
-                                recalibrate_parts, rotate_channels)
+from myogen.decision import refine_prototypes, rest_band_prototypes
+from myogen.recalibrate import (DEFAULT_ITERATIONS, DEFAULT_OLD_WEIGHT, Calibration, DecisionParts,
+                                RecalibrationConfig, blended_start, recalibrate_parts, rotate_channels)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from accuracy_table import shared_root  # noqa: E402
@@ -47,25 +48,41 @@ ROTATION = 3
 LEARNING_RATE = TrainingConfig().learning_rate
 
 OFF = RecalibrationConfig(align=False, iterations=0, reestimate=False, thresholds="keep")
+#: the default before this study's second round: 10 passes starting from the old prototypes alone
+PREVIOUS = RecalibrationConfig(iterations=10, old_weight=1.0)
+W = DEFAULT_OLD_WEIGHT
 VARIANTS = (
     ("old model unchanged", None),
     ("from scratch on 1 repetition", "scratch"),
     ("alignment only", dataclasses.replace(OFF, align=True)),
     ("rest level re-estimated, thresholds rescaled", dataclasses.replace(OFF, reestimate=True,
                                                                          thresholds="rescale_min")),
-    (f"{DEFAULT_ITERATIONS} DSM passes only", dataclasses.replace(OFF, iterations=DEFAULT_ITERATIONS)),
+    (f"{DEFAULT_ITERATIONS} DSM passes from the blended start only",
+     dataclasses.replace(OFF, iterations=DEFAULT_ITERATIONS)),
     (f"{DEFAULT_ITERATIONS} DSM passes + thresholds rescaled",
      dataclasses.replace(OFF, iterations=DEFAULT_ITERATIONS, reestimate=True, thresholds="rescale_min")),
-    ("**recalibrate (default: align + re-estimate + 10 DSM passes + thresholds x min ratio)**",
-     RecalibrationConfig()),
-    ("recalibrate, 40 DSM passes", RecalibrationConfig(iterations=40)),
-    ("recalibrate, 3 DSM passes", RecalibrationConfig(iterations=3)),
+    (f"**recalibrate (default: align + re-estimate + {DEFAULT_ITERATIONS} DSM passes from old x {W:g} + new mean "
+     f"x {1 - W:g} + thresholds x min ratio)**", RecalibrationConfig()),
+    ("previous default: 10 DSM passes from the old prototypes alone", PREVIOUS),
+    ("recalibrate, 3 DSM passes from the old prototypes alone", RecalibrationConfig(old_weight=1.0)),
+    ("recalibrate, 10 DSM passes from the blended start", RecalibrationConfig(iterations=10)),
+    ("recalibrate, 1 DSM pass from the blended start", RecalibrationConfig(iterations=1)),
+    ("recalibrate, start old x 0.5 + new mean x 0.5", RecalibrationConfig(old_weight=0.5)),
+    ("recalibrate, start old x 0.9 + new mean x 0.1", RecalibrationConfig(old_weight=0.9)),
+    ("recalibrate, blended start, no DSM passes", "blend only"),
+    ("new means + 10 DSM passes (from scratch's prototypes), old thresholds rescaled",
+     RecalibrationConfig(iterations=10, old_weight=0.0)),
+    ("recalibrate, old prototypes also as pseudo-samples (a memory of the old session)", "memory"),
+    ("recalibrate, rest prototypes re-initialised from the new rest bands", "rest bands"),
+    ("recalibrate, learning rate x 3", RecalibrationConfig(learning_rate=3 * LEARNING_RATE)),
+    ("recalibrate, thresholds at least 1.5 t0 (a rest floor)", "floor 1.5"),
+    ("recalibrate, thresholds at least 2 t0 (a rest floor)", "floor 2"),
     ("recalibrate, thresholds kept (not rescaled)", RecalibrationConfig(thresholds="keep")),
     ("recalibrate, thresholds x the rest ratio alone", RecalibrationConfig(thresholds="rescale")),
     ("recalibrate, thresholds x geometric mean of the ratios", RecalibrationConfig(thresholds="rescale_geometric")),
     ("recalibrate, then thresholds re-fitted on the repetition", "refit"),
     ("recalibrate from rest + one gesture only (default: no DSM passes)", "rest+1"),
-    ("recalibrate from rest + one gesture only, forced 10 DSM passes", "rest+1 dsm"),
+    (f"recalibrate from rest + one gesture only, forced {DEFAULT_ITERATIONS} DSM passes", "rest+1 dsm"),
 )
 DEFAULT_VARIANT = VARIANTS[6][0]
 ROTATED = (
@@ -77,10 +94,12 @@ WITHIN = "within session (LORO)"
 TWO_REPS = (
     ("two repetitions: old model unchanged (scored on repetitions 2..)", None),
     ("two repetitions: recalibrate (scored on repetitions 2..)", RecalibrationConfig()),
+    ("two repetitions: previous default (scored on repetitions 2..)", PREVIOUS),
 )
 SAME = (
     ("same session, nothing changed: model unchanged", None),
     ("same session, nothing changed: recalibrate", RecalibrationConfig()),
+    ("same session, nothing changed: previous default", PREVIOUS),
     ("same session, nothing changed: recalibrate, thresholds x the rest ratio alone",
      RecalibrationConfig(thresholds="rescale")),
     ("same session, nothing changed: recalibrate, thresholds x geometric mean",
@@ -119,20 +138,42 @@ def run_variant(how, old: DecisionModel, old_parts, short, short_feats, cand):
         keep = np.isin(short.labels, [rest, one])
         how = RecalibrationConfig(iterations=DEFAULT_ITERATIONS if how == "rest+1 dsm" else None)
         short = Calibration(short.envelope[keep], short.labels[keep], short.repetitions[keep], (rest, one))
-    refit = how == "refit"
-    parts, report = recalibrate_parts(old_parts, short, old.normalization,
-                                      RecalibrationConfig() if refit else how, LEARNING_RATE)
+    special = how if isinstance(how, str) else None
+    config = how if special is None else RecalibrationConfig(iterations=0) if special in (
+        "memory", "rest bands", "blend only") else RecalibrationConfig()
+    lr = LEARNING_RATE if config.learning_rate is None else config.learning_rate  # as recalibrate() reads it
+    parts, report = recalibrate_parts(old_parts, short, old.normalization, config, lr)
     model = as_model(parts, old)
-    if refit and old.rest_index is not None:  # the rest-decision study's baseline: thresholds in-sample
-        x = normalize(short.envelope, old.normalization)
+    rest = old.rest_index
+    x = normalize(short.envelope, old.normalization)
+    mag = magnitude(short.envelope)
+    protos, labels = parts.prototypes, parts.prototype_labels  # aligned, not yet moved (iterations=0)
+    if special == "blend only":
+        model = dataclasses.replace(model, prototypes=blended_start(protos, labels, x, short.labels, mag, rest,
+                                                                    DEFAULT_OLD_WEIGHT))
+    if special == "memory":  # the passes see the old prototypes too, each once per pass, beside the new frames
+        start = blended_start(protos, labels, x, short.labels, mag, rest, DEFAULT_OLD_WEIGHT)
+        model = dataclasses.replace(model, prototypes=refine_prototypes(
+            start, labels, np.vstack([x, protos]), np.r_[short.labels, labels], DEFAULT_ITERATIONS, LEARNING_RATE))
+    if special == "rest bands" and rest is not None:  # rest from the new bands, the gestures from the old
+        fresh, lab = rest_band_prototypes(x, mag, short.labels, len(parts.gesture_magnitude), rest,
+                                          int(np.sum(labels == rest)))
+        start = protos.copy()
+        start[labels == rest] = fresh[lab == rest]
+        model = dataclasses.replace(model, prototypes=refine_prototypes(start, labels, x, short.labels,
+                                                                        DEFAULT_ITERATIONS, LEARNING_RATE))
+    if special in ("floor 1.5", "floor 2") and rest is not None:
+        th = np.maximum(parts.thresholds, float(special.split()[1]) * parts.rest_magnitude)
+        th[rest] = 0.0
+        model = dataclasses.replace(model, thresholds=th)
+    if special == "refit" and rest is not None:  # the rest-decision study's baseline: thresholds in-sample
         winners = parts.prototype_labels[nearest_index(x, parts.prototypes)]
         n = len(parts.gesture_magnitude)
         if cand.decision is not None and cand.decision.rule == "per_gesture":
-            th = per_gesture_thresholds(winners, magnitude(short.envelope), short.labels, n, old.rest_index,
-                                        cand.decision.max_false_activation)
+            th = per_gesture_thresholds(winners, mag, short.labels, n, rest, cand.decision.max_false_activation)
         else:
             th = np.full(n, cand.gain * parts.rest_magnitude)
-            th[old.rest_index] = 0.0
+            th[rest] = 0.0
         model = dataclasses.replace(model, thresholds=th)
     return model, report
 
@@ -317,7 +358,7 @@ READING = (
 
 STEPS = (("alignment", "alignment only"), ("rest level re-estimated, thresholds rescaled",
                                            "rest level re-estimated, thresholds rescaled"),
-         (f"{DEFAULT_ITERATIONS} DSM passes", f"{DEFAULT_ITERATIONS} DSM passes only"),
+         (f"blended start + {DEFAULT_ITERATIONS} DSM passes", f"{DEFAULT_ITERATIONS} DSM passes from the blended start only"),
          ("all four (recalibrate)", DEFAULT_VARIANT))
 
 

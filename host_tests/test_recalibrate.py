@@ -15,8 +15,11 @@ from myogen.importers import demo_path, load_sources, save_npz
 from myogen.metrics import balanced_accuracy
 from myogen.model import load_model
 from myogen.pipeline import TrainingConfig, compute_envelope, extract_features, fit_model
-from myogen.recalibrate import (RecalibrationConfig, match_gestures, recalibrate, recalibrated_thresholds,
-                                rotate_channels, threshold_ratio)
+from myogen.decision import refine_prototypes
+from myogen.errors import ParameterError
+from myogen.recalibrate import (Calibration, DecisionParts, RecalibrationConfig, blended_start, match_gestures,
+                                recalibrate, recalibrate_parts, recalibrated_thresholds, rotate_channels,
+                                threshold_ratio)
 from myogen.recording import Recording, settle_mask
 
 
@@ -208,6 +211,57 @@ def test_only_rest_cannot_decide_the_rotation(demo_split):
     keep = settle_mask(rest_only, 0.5) & (np.arange(rest_only.n_frames) % 4 == 0)
     assert new.gate.rest_magnitude == pytest.approx(float(env[keep].mean(axis=1).mean()), rel=1e-12)
     assert new.gate.rest_magnitude != model.gate.rest_magnitude
+
+
+# -- where the DSM passes start ----------------------------------------------------------------------
+def test_blended_start_by_hand():
+    """Gesture 1: 0.75 * old + 0.25 * new mean; rest (two prototypes): the quieter old one with the quieter band."""
+    protos = np.array([[8.0, 8.0], [0.0, 0.0], [4.0, 0.0], [1.0, 1.0]])  # rest (loud), rest (quiet), 1, 2
+    labels = np.array([0, 0, 1, 2])
+    x = np.array([[1.0, 1.0], [3.0, 3.0], [10.0, 10.0], [12.0, 12.0], [8.0, 4.0]])
+    y = np.array([0, 0, 0, 0, 1])  # gesture 2 absent: kept
+    mag = x.mean(axis=1)
+    out = blended_start(protos, labels, x, y, mag, 0, 0.75)
+    # quiet band: frames 0, 1 (mean 2, 2) -> old row 1; loud band: frames 2, 3 (mean 11, 11) -> old row 0
+    np.testing.assert_allclose(out, [[8.75, 8.75], [0.5, 0.5], [5.0, 1.0], [1.0, 1.0]])
+    np.testing.assert_array_equal(protos[0], [8.0, 8.0])  # the input is not modified
+    np.testing.assert_allclose(blended_start(protos, labels, x, y, mag, 0, 1.0), protos)
+    # one rest prototype: towards the mean of all rest frames (6.5, 6.5)
+    np.testing.assert_allclose(blended_start(protos[1:], labels[1:], x, y, mag, 0, 0.5)[0], [3.25, 3.25])
+
+
+def _toy():
+    rng = np.random.default_rng(3)
+    protos = np.array([[1.0, 1.0, 1.0], [5.0, 1.0, 1.0], [1.0, 5.0, 1.0]])
+    labels = np.array([0, 1, 2])
+    y = np.repeat([0, 1, 2], 20)
+    env = protos[y] * 1.3 + rng.normal(0, 0.3, (60, 3))
+    parts = DecisionParts(protos, labels, 0, 1.0, np.array([1.0, 2.3, 2.3]), np.array([0.0, 1.5, 1.5]))
+    return parts, Calibration(np.abs(env), y, np.zeros(60, dtype=np.int64), (0, 1, 2))
+
+
+def test_recalibration_passes_start_from_the_blend():
+    parts, cal = _toy()
+    config = RecalibrationConfig(align=False, iterations=2, old_weight=0.75)
+    new, report = recalibrate_parts(parts, cal, "none", config, 0.01)
+    start = blended_start(parts.prototypes, parts.prototype_labels, cal.envelope, cal.labels,
+                          cal.envelope.mean(axis=1), 0, 0.75)
+    np.testing.assert_array_equal(new.prototypes, refine_prototypes(start, parts.prototype_labels, cal.envelope,
+                                                                    cal.labels, 2, 0.01, 0))
+    # old_weight 1.0: the passes start from the old prototypes themselves
+    old_start, _ = recalibrate_parts(parts, cal, "none", RecalibrationConfig(align=False, iterations=2,
+                                                                             old_weight=1.0), 0.01)
+    np.testing.assert_array_equal(old_start.prototypes, refine_prototypes(
+        parts.prototypes, parts.prototype_labels, cal.envelope, cal.labels, 2, 0.01, 0))
+    # no passes: the prototypes are kept (no blend either)
+    kept, _ = recalibrate_parts(parts, cal, "none", RecalibrationConfig(align=False, iterations=0), 0.01)
+    np.testing.assert_array_equal(kept.prototypes, parts.prototypes)
+
+
+@pytest.mark.parametrize("w", [-0.1, 1.5, float("nan"), True, "0.5"])
+def test_old_weight_outside_0_1_is_refused(w):
+    with pytest.raises(ParameterError, match="old_weight must be a number from 0 to 1"):
+        RecalibrationConfig(old_weight=w).check()
 
 
 def test_thresholds_are_rescaled_by_the_ratio():

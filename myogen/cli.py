@@ -415,8 +415,9 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
               help="Use only the first N repetitions of the calibration (by repetition number). Default: all.")
 @click.option("--no-align", is_flag=True, help="Do not look for a rotation of the armband (channel shift 0).")
 @click.option("--iterations", type=int, default=None,
-              help="DSM passes over the calibration, starting from the old prototypes; 0 keeps them. "
-                   "Default: 10, or 0 when --allow-missing lets gestures be absent.")
+              help="DSM passes over the calibration, starting from the old prototypes moved a quarter of "
+                   "the way to the new means; 0 keeps them. Default: 3, or 0 when --allow-missing lets "
+                   "gestures be absent.")
 @click.option("--allow-missing", is_flag=True,
               help="Accept a calibration that lacks some of the model's gestures (never rest): their "
                    "prototypes are kept and their magnitudes rescaled.")
@@ -433,7 +434,8 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
     gesture). The new model: the armband's rotation aligned (the circular
     channel shift that best matches the old prototypes), the rest level and
     gesture magnitudes re-estimated, the prototypes moved by DSM passes over
-    the new frames starting from the old ones, the rest thresholds carried
+    the new frames (starting from the old ones moved a quarter of the way to
+    the new recording's means), the rest thresholds carried
     over, times the smaller of the rest and gesture amplitude ratios
     (docs/recalibration.md measures each step). The old model is not changed.
     Same layout as train, so predict, generate and verify work on --out.

@@ -21,9 +21,13 @@ Four steps, each measured in docs/recalibration.md (benchmarks/recalibration_stu
    ratio of the gestures that are present (mean of new/old over them;
    rest's ratio when rest is the only one): one gain for the whole band,
    since taking it off and on changes the skin contact of every electrode.
-3. **Prototypes**: DSM passes over the new frames starting from the
-   (aligned) old prototypes -- DSM is incremental, the paper's R4
-   (:func:`myogen.decision.refine_prototypes`). When the new recording lacks
+3. **Prototypes**: DSM passes over the new frames -- DSM is incremental,
+   the paper's R4 (:func:`myogen.decision.refine_prototypes`) -- starting
+   from the (aligned) old prototypes moved a quarter of the way towards the
+   new recording's mean of their gesture (:func:`blended_start`; rest's
+   prototypes towards the means of the new rest frames' magnitude bands).
+   3 passes from that start beat 10 from the old prototypes on the tuning
+   people (docs/recalibration.md). When the new recording lacks
    some gestures (``--allow-missing``) no passes are made unless asked for,
    and the prototypes of absent gestures are kept as they were (aligned)
    in any case: nothing new is known about them.
@@ -62,8 +66,11 @@ from .pipeline import TrainingConfig, compute_envelope, feature_step
 from .proportional import GAIN_RANGE, RestGate, magnitude
 from .recording import Recording, settle_mask
 
-#: DSM passes over the new recording (docs/recalibration.md: 10 passes from the old prototypes)
-DEFAULT_ITERATIONS = 10
+#: DSM passes over the new recording (docs/recalibration.md: 3 passes from the blended start)
+DEFAULT_ITERATIONS = 3
+#: where the passes start: old prototype x DEFAULT_OLD_WEIGHT + the new mean of its gesture x the rest
+#: (docs/recalibration.md: 1.0, the old prototypes alone, and 0.5 are lower on the tuning people)
+DEFAULT_OLD_WEIGHT = 0.75
 #: how the thresholds follow the band: by the rest ratio, the smaller of the rest and gesture ratios,
 #: their geometric mean, or not at all (docs/recalibration.md compares them)
 THRESHOLD_RULES = ("rescale", "rescale_min", "rescale_geometric", "keep")
@@ -82,6 +89,8 @@ class RecalibrationConfig:
     #: distorts the surfaces of the absent ones and costs 20-40 points on myo-readings)
     iterations: int | None = None
     learning_rate: float | None = None  # None: the model's own
+    #: the old prototypes' share of the passes' start (blended_start); 1.0 starts from them alone
+    old_weight: float = DEFAULT_OLD_WEIGHT
     reestimate: bool = True  # rest level and gesture magnitudes from the new frames
     thresholds: str = "rescale_min"  # THRESHOLD_RULES; the default never raises them faster than the gestures
     seed: int = 0
@@ -101,6 +110,10 @@ class RecalibrationConfig:
         lr = self.learning_rate
         if lr is not None and not (isinstance(lr, (int, float)) and math.isfinite(lr) and MIN_LEARNING_RATE <= lr < 1):
             raise ParameterError(f"--learning-rate must be a number from {MIN_LEARNING_RATE:g} to below 1, got {lr!r}")
+        w = self.old_weight
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not (math.isfinite(w) and 0 <= w <= 1):
+            raise ParameterError(f"old_weight must be a number from 0 to 1 (the old prototypes' share of where "
+                                 f"the DSM passes start), got {w!r}")
         if self.thresholds not in THRESHOLD_RULES:
             raise ParameterError(f"thresholds must be one of {', '.join(THRESHOLD_RULES)}, got {self.thresholds!r}")
 
@@ -207,6 +220,36 @@ def recalibrated_magnitudes(old: np.ndarray, new: dict[int, float], ratio: float
     return out
 
 
+# -- step 3: where the DSM passes start -----------------------------------------------------------
+def blended_start(prototypes: np.ndarray, labels: np.ndarray, x: np.ndarray, y: np.ndarray, mag: np.ndarray,
+                  rest_index: int | None, old_weight: float) -> np.ndarray:
+    """Each prototype of a gesture the new frames hold, moved towards their mean: ``w * old + (1 - w) * mean``.
+
+    Rest with several prototypes: its new frames, sorted by magnitude
+    (``mag``), are cut into as many bands of (nearly) equal count as rest
+    has prototypes (as :func:`myogen.decision.rest_band_prototypes` trains
+    them), and the k-th quietest old rest prototype (by its mean over the
+    channels) moves towards the k-th band's mean. Other gestures' several
+    prototypes all move towards the one mean. Gestures without new frames
+    keep their prototypes. The inputs are not modified.
+    """
+    w = float(old_weight)
+    out = np.array(prototypes, dtype=np.float64, copy=True)
+    for c in np.unique(y).tolist():
+        rows = np.flatnonzero(labels == c)
+        frames = np.flatnonzero(y == c)
+        if rows.size == 0:
+            continue
+        if c == rest_index and 1 < rows.size <= frames.size:
+            bands = np.array_split(frames[np.argsort(mag[frames], kind="stable")], rows.size)
+            quietest = rows[np.argsort(out[rows].mean(axis=1), kind="stable")]
+            for r, band in zip(quietest, bands):
+                out[r] = w * out[r] + (1 - w) * x[band].mean(axis=0)
+        else:
+            out[rows] = w * out[rows] + (1 - w) * x[frames].mean(axis=0)
+    return out
+
+
 # -- step 4: thresholds (the one place that decides them) ----------------------------------------
 def threshold_ratio(rest_ratio: float, gesture_ratio: float, rule: str = "rescale") -> float:
     """The factor the thresholds are multiplied by (see THRESHOLD_RULES)."""
@@ -272,7 +315,8 @@ def recalibrate_parts(parts: DecisionParts, cal: Calibration, normalization: str
     absent = [c for c in np.unique(labels).tolist() if c not in cal.present]
     report.kept_gestures = absent
     if iterations > 0:
-        refined = refine_prototypes(protos, labels, x, cal.labels, iterations, learning_rate, config.seed)
+        start = blended_start(protos, labels, x, cal.labels, magnitude(cal.envelope), rest, config.old_weight)
+        refined = refine_prototypes(start, labels, x, cal.labels, iterations, learning_rate, config.seed)
         keep = np.isin(labels, absent)
         refined[keep] = protos[keep]  # nothing new is known about them
         protos = refined
@@ -392,7 +436,8 @@ def recalibrate(model: Model, rec: Recording, config: RecalibrationConfig | None
     gate = recalibrated_gate(model.gate, parts, report.threshold_ratio, report.rest_ratio)
     parameters = {**model.parameters, "recalibration": {
         "channel_shift": report.channel_shift, "shift_decided": report.shift_decided, "align": config.align,
-        "iterations": report.iterations, "learning_rate": lr, "reestimate": config.reestimate,
+        "iterations": report.iterations, "learning_rate": lr, "old_weight": config.old_weight,
+        "reestimate": config.reestimate,
         "thresholds": config.thresholds, "seed": config.seed, "recalibrated_from": model.content_hash(),
         "previous": model.parameters.get("recalibration"),
     }}
