@@ -289,70 +289,100 @@ READING = (
     "(Written from the committed run; the study is deterministic, so if the tables change this text must be "
     "re-read against them.)",
     "",
-    "**What closes the gap: the DSM passes from the old prototypes.** Balanced accuracy, points over the "
-    "old model unchanged, for the default rule (per_gesture + 4 rest prototypes) / the paper gate:",
+    "**What closes the gap: DSM passes over the new repetition, starting from the old prototypes moved a "
+    "quarter of the way towards the new repetition's means.** Balanced accuracy, points over the old model "
+    "unchanged, for the default rule (per_gesture + 4 rest prototypes) / the paper gate:",
     "",
     "STEPS_TABLE",
     "",
-    "* **DSM passes** over the one new repetition, starting from the old prototypes, do nearly all of it "
-    "(+3 to +13 points). 3, 10 and 40 passes are within 1-2 points of each other (Côté-Allard: identical); "
-    "10 is kept: on the tuning people 3 passes are 0.4-1.5 points higher on myo-readings but with more false "
-    "activations (7.7 against 6.6 % for the default rule), and 40 are lower.",
+    "**How the default was chosen (second round).** The first round's default was 10 DSM passes from the old "
+    "prototypes alone (*previous default* in the tables); it missed the target on the myo-readings tuning "
+    "people (83.9 against 89.8 % within). Each idea below was measured on the tuning people only, and the "
+    "default is the variant with the best sum of balanced accuracy over the four tuning cells (two datasets x "
+    "two rules); the held-out people were scored once, after the choice.",
+    "",
+    "* **Where the passes start** does most of the second round's gain. Starting from `0.75 old + 0.25 new "
+    "mean` (rest: each old rest prototype towards the mean of the matching magnitude band of the new rest "
+    "frames) and making 3 passes: myo-readings tuning 86.6 % (default rule) and 81.5 % (paper gate), against "
+    "85.4 and 79.5 % for 3 passes from the old prototypes alone and 83.9 and 79.1 % for the previous default; "
+    "on Côté-Allard it costs 0.6 points (95.0 against 95.6 %, 92.6 against 93.2 %). Sum over the four tuning "
+    "cells: 355.7 against 351.8 (previous default), 353.7 (3 passes, old alone), 354.4 (old weight 0.9), "
+    "349.0 (old weight 0.5). An exploratory grid outside these tables (weights 0.6-0.9, 2-5 passes) was "
+    "within about a point of these everywhere (0.85 tied 0.75): the landscape is flat and noisy (6 test "
+    "sessions on myo-readings), so read the 0.75 as \"mostly the old model, a little of the new means\", not "
+    "as a tuned optimum.",
+    "* **Passes from the blended start**: 1 pass is lower on myo-readings (84.2 %, though with 3.5 % false "
+    "activations), 10 passes lower too (85.5 %); Côté-Allard is flat (94.9-95.0 %). A learning rate x 3 is "
+    "lower on myo-readings (84.5 %, 7.2 % false activations). The blend alone, with no passes, is far lower "
+    "(76.2 %): the passes matter, the start decides where they end.",
+    "* **From scratch's prototypes with the old thresholds** (the new means, 10 passes, the old model's "
+    "thresholds rescaled): 81.2 % at 7.8 % false activations on myo-readings, against from scratch's 78.9 % "
+    "at 13.3 %: the old thresholds do halve from scratch's false activations, as suspected, but the old "
+    "prototypes are worth another 5 points.",
+    "* **The old prototypes as pseudo-samples** beside the new frames (a memory of the old session) and **the "
+    "rest prototypes re-initialised from the new rest bands** were both lower than the blend on the tuning "
+    "people (85.1 and 85.7 % on myo-readings; 94.9 and 95.4 % on Côté-Allard, the latter with more false "
+    "activations, 1.4 %).",
+    "* **A rest floor** (every threshold at least `f t0`) trades one for one: `f = 1.5` cuts the myo-readings "
+    "false activations from 6.3 to 5.3 % for 0.6 points, `f = 2` to 3.2 % for 3.5 points (and costs Côté-"
+    "Allard nothing and 0.2 points). Not kept: it does not fix where the false activations come from.",
+    "* **Where the false activations come from** (myo-readings tuning, 6.3 % against 1.8 % within): mostly "
+    "one person's sessions (12345: 5.1 and 16.7 %; the others 2-6 %), whose rest in repetition 0 is "
+    "quieter than the rest of the session (mean magnitude 2.3-2.4 against 3.0-3.1): the new rest "
+    "prototypes and rest level are likely learnt from a rest that is not the rest that follows. One short rest "
+    "recording cannot fix that; a second repetition does (`--repetitions 2`: 2.1 % at 85.1 %, the unchanged "
+    "model 68.8 % on those repetitions), and none of the threshold variants (re-fitted, the geometric mean, "
+    "the floor) did without losing the gain.",
     "* **Re-estimating the rest level and rescaling the thresholds** matters for the paper gate, whose single "
-    "threshold `2.5 t0` is what rejects weak gestures (+2.4 and +3.1 on the tuning people alone, +3.2 and "
-    "+3.4 on top of DSM), and hardly for the per-gesture thresholds (+0.1 to +1.5). The thresholds are "
-    "multiplied by the *smaller* of the rest ratio (new / old t0) and the gestures' amplitude ratio. "
-    "Following the rest ratio alone ties it on every tuning cell but failed twice elsewhere: on the "
-    "Côté-Allard held-out people (paper gate 88.2 against 94.0 %) and in the control below (the held-out "
-    "myo-readings person's rest repetition was 1.6 x louder while the gestures were 1.06 x: thresholds "
-    "lifted above the gestures, 38.7 against 88.6 %). A threshold sits between rest and the weak "
-    "gestures, so it should not rise faster than the gestures do (chosen after seeing those held-out "
-    "figures; on the tuning people it ties, or gains up to 0.7 points in the control). The geometric mean of the two ratios and "
-    "keeping the thresholds are both lower on the tuning people. Re-fitting the per-gesture thresholds on "
-    "the repetition (the rest-decision study's baseline) buys balanced accuracy with false activations "
-    "(myo-readings held-out: 89.0 % at 8.5 %, tuning 84.0 % at 8.0 %): one repetition of rest is too little "
-    "to set thresholds, as docs/rest-decision.md found; the command does not offer it. (For the paper gate, "
-    "re-fitting is `g` times the new t0, the rest ratio alone.)",
+    "threshold `2.5 t0` is what rejects weak gestures (+2.4 and +3.1 on the tuning people alone, +3.4 and "
+    "+3.4 on top of the passes), and less for the per-gesture thresholds (+1.9 and +0.2 on top of the "
+    "passes). The thresholds are multiplied by the *smaller* of the rest ratio (new / old t0) and the "
+    "gestures' amplitude ratio. Following the rest ratio alone ties it on every tuning cell but failed "
+    "twice elsewhere (first round): on the Côté-Allard held-out people (paper gate 88.4 against 94.2 %) and "
+    "in the control below (the held-out myo-readings person's rest repetition was 1.6 x louder while the "
+    "gestures were 1.06 x: thresholds lifted above the gestures, 39.4 against 93.2 %). A threshold sits "
+    "between rest and the weak gestures, so it should not rise faster than the gestures do (chosen after "
+    "seeing those held-out figures, so they are not an independent test of it). Re-fitting the per-gesture "
+    "thresholds on the repetition buys balanced accuracy with false activations (myo-readings held-out: "
+    "89.4 % at 6.8 %): one repetition of rest is too little to set thresholds, as docs/rest-decision.md "
+    "found; the command does not offer it.",
     "* **Alignment** never fired on the real sessions (shift 0 in all 88 recalibrations, as the issue's quick "
     "check predicted), and found the shift every time on the sessions turned by 3 electrodes, where it is "
-    "worth 2-20 points over recalibrating without it (the DSM passes partly relearn a turned band, "
-    "not fully: Côté-Allard tuning 75.8 against 95.6 %). Cheap insurance, as the issue says. With one gesture "
-    "besides rest it picked wrong shifts in a first run of this study (rest + one gesture fell to 35 %), so "
-    "it now needs two gestures besides rest and otherwise keeps shift 0.",
+    "worth 4-19 points over recalibrating without it (the passes partly relearn a turned band, not fully: "
+    "Côté-Allard tuning 76.3 against 95.0 %). Cheap insurance, as the issue says. It needs two gestures "
+    "besides rest (with one it picked wrong shifts in the first round) and otherwise keeps shift 0.",
     "",
     "**The issue's target** (after recalibration with one repetition of each gesture, balanced accuracy within "
     "5 points of the within-session figure, clearly above the old model unchanged and a model from scratch on "
-    "the same repetition), for the default rule:",
+    "the same repetition), for the default rule (per_gesture + 4 rest prototypes):",
     "",
-    "* Côté-Allard, tuning and held-out: met for the first two parts (95.6 against 94.3 % within; 94.8 "
-    "against 97.2 %) and clearly above unchanged (+3.5, +5.1), but only just above from scratch on the "
-    "held-out people (94.8 against 94.2 %). The paper gate: 93.2 and 94.0 %, above its own within-session "
-    "figures (88.7, 90.5 %: the recalibrated gate suits the session better than the one fitted in it).",
-    "* myo-readings held-out (one person): within 4.1 points (84.3 against 88.4 %) with the same false "
-    "activations (2.5 against 2.6 %), 10 points above unchanged -- **but below from scratch in balanced "
-    "accuracy** (88.4 %), which pays for it with three times the false activations (7.2 %). The paper "
-    "gate there: 86.6 against 91.5 % within (4.9 points), from scratch 90.4 % at 4.5 %.",
-    "* myo-readings tuning: **not met** -- 83.9 against 89.8 % within (5.9 points) and false activations "
-    "6.6 % against 1.8 %; above unchanged (+14.6) and from scratch (+5.0, which has 13.3 % false "
-    "activations). The false activations come with the DSM passes (2.5 -> 6.2 %) and none of the threshold "
-    "variants tried (re-fitted, the geometric mean; outside these tables the larger of re-fitted and "
-    "rescaled, and the gesture amplitude ratio alone) "
-    "brought them down without losing the gain: one repetition of rest is not enough to re-learn the rest "
-    "boundary. A second repetition (`--repetitions 2`, scored on the remaining ones) brings them to 4.7 % at "
-    "83.2 % (the unchanged model on those repetitions: 68.8 %), and lifts the held-out people to 86.5 and "
-    "97.5 %: more calibration helps, slowly; a longer rest recording is the obvious next thing to measure.",
+    "* **Tuning people: met.** myo-readings 86.6 against 89.8 % within (3.2 points; previous default 5.9), "
+    "+17.2 over unchanged, +7.7 over from scratch; Côté-Allard 95.0 against 94.3 % within, +3.0 over "
+    "unchanged, +5.0 over from scratch. The false activations on myo-readings stay high, though: 6.3 % "
+    "against 1.8 % within (see above).",
+    "* **Held-out people: not met** (scored once, after the choice). myo-readings (one person, two test "
+    "sessions): 83.2 against 88.4 % within, a gap of 5.2 points (previous default 84.3 %, 4.1), and below "
+    "from scratch in balanced accuracy (88.4 %), which pays for it with three times the false activations "
+    "(7.2 against 2.4 %); the variants that would have been better there (old weight 0.9: 86.2 %, 10 passes "
+    "from the blend: 84.8 %) were lower on the tuning people. Côté-Allard: 95.0 against 97.2 % within and "
+    "+5.3 over unchanged, but only +0.8 over from scratch (94.2 %): not clearly above it.",
+    "* The paper gate, for comparison: tuning 81.5 (within 81.1) and 92.6 % (88.7); held-out 90.9 (91.5, "
+    "from scratch 90.4, previous default 86.6) and 94.2 % (90.5, from scratch 87.1).",
+    "",
+    "What would close the rest: on myo-readings more rest than one repetition holds (the second repetition "
+    "lifts the held-out person to 87.2 % and brings the tuning false activations to 2.1 %); on the Côté-"
+    "Allard held-out people from scratch on one repetition is already within 3 points of within-session, "
+    "so the old session has little left to add: the margin over from scratch is what does not grow.",
     "",
     "**Rest + one gesture** (`--allow-missing`) is not a recalibration: it re-estimates the rest level and "
     "keeps the other prototypes, which is worth 0 to +3.5 points (the step above); forcing DSM passes with "
-    "the other gestures absent is mixed on the tuning people (myo-readings -2.8 / +0.9, Côté-Allard "
-    "+0.7 / +0.8), so by default it makes none.",
+    "the other gestures absent is mixed on the tuning people (myo-readings -0.4 / -0.5, Côté-Allard "
+    "+0.7 / +0.7), so by default it makes none.",
     "",
-    "**The control, nothing changed** (recalibrating from a repetition of the same session): +1.6 to +9 "
+    "**The control, nothing changed** (recalibrating from a repetition of the same session): +0.8 to +17 "
     "points of balanced accuracy, because one more repetition is one more repetition, but the false "
-    "activations can rise with it (myo-readings tuning, default rule: 3.5 -> 9.3 %; held-out paper gate "
-    "8.2 -> 11.6 %). On the bundled demo (model from repetitions 0-3, calibration 4, scored on 5; checked "
-    "with the library, not in these tables) the paper gate goes from 81.6 to 77.7 %. Recalibrate after the "
-    "band was put on again, not as a routine top-up.",
+    "activations can rise with it (myo-readings tuning, default rule: 3.5 -> 8.1 %; held-out paper gate "
+    "8.2 -> 11.4 %). Recalibrate after the band was put on again, not as a routine top-up.",
 )
 
 
@@ -400,11 +430,12 @@ def report(rows, minutes, smoke) -> str:
         "right. Means over test sessions; *worst* is the worst session. Held-out people (declared in "
         "benchmarks/rest_decision_study.py before any tuning): myo-readings "
         f"{', '.join(HELD_OUT['myo-readings'])}, Côté-Allard {HELD_OUT['cote-allard'][0]}..{HELD_OUT['cote-allard'][-1]}. "
-        "The recalibration defaults (10 DSM passes; thresholds times the smaller of the rest and gesture "
-        "amplitude ratios; alignment from two gestures or more; no DSM passes when gestures are missing) were "
-        "read off the tuning people, except one: the threshold factor ties the rest ratio on every tuning cell "
-        "and was chosen after the rest ratio failed on held-out figures, so those figures are not an "
-        "independent test of that choice (see the reading).",
+        "The recalibration defaults (3 DSM passes from the old prototypes x 0.75 + the new means x 0.25; "
+        "thresholds times the smaller of the rest and gesture amplitude ratios; alignment from two gestures or "
+        "more; no DSM passes when gestures are missing) were read off the tuning people, except one: the "
+        "threshold factor ties the rest ratio on every tuning cell and was chosen after the rest ratio failed "
+        "on held-out figures in the first round, so those figures are not an independent test of that choice "
+        "(see the reading).",
         "",
         "Rules: *old default* is the paper's gate `2.5 t0` with one prototype per gesture (what `train` writes "
         "before the learned rest decision is merged); *per_gesture + 4 rest prototypes* is the rest decision "
@@ -414,7 +445,11 @@ def report(rows, minutes, smoke) -> str:
         "Variants: *alignment only*: the circular channel shift, nothing else; *rest level re-estimated, "
         "thresholds rescaled*: t0 and the gesture magnitudes from the new repetition, every threshold times "
         "the smaller of new t0 / old t0 and the gestures' new / old magnitude; *DSM "
-        "passes*: from the (aligned) old prototypes over the new repetition; *thresholds re-fitted*: the "
+        "passes from the blended start*: over the new repetition, starting from the (aligned) old prototypes "
+        "moved towards the new means (old x 0.75 + new mean x 0.25; rest: towards the means of the new rest "
+        "frames' magnitude bands); *previous default*: the first round's default, 10 passes from the old "
+        "prototypes alone; *pseudo-samples*: the old prototypes presented beside the new frames in every "
+        "pass; *rest floor*: every threshold at least f times the new t0; *thresholds re-fitted*: the "
         "rest-decision study's baseline (in-sample on the one repetition); *rest + one gesture*: the calibration "
         "holds only rest and the first gesture (the others keep their prototypes: `--allow-missing`); "
         f"*rotated by {ROTATION}*: the later session's channels turned by {ROTATION} electrodes (calibration "
