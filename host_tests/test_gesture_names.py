@@ -50,7 +50,9 @@ hostile_text = st.one_of(
 @pytest.mark.parametrize("raw,canonical", [
     ("radial_deviation", "radial_deviation"),
     ("hand_open", "hand_open"),
-    ("z_rest", "z_rest"),
+    ("z_thumb", "z_thumb"),
+    ("z_rest", "rest"),  # LibEMG's rest, sorted last
+    ("No Movement", "rest"),
     ("Hand Close", "fist"),
     ("Radial-Deviation", "radial_deviation"),
     ("  wrist  flexion ", "flexion"),
@@ -263,7 +265,7 @@ def _accepted(entry: str, name: str) -> tuple[str, ...] | None:
 @given(entry=st.sampled_from(["label", "gestures", "npz"]), name=hostile_text)
 @example(entry="label", name="Hand Open").via("friendly")
 @example(entry="gestures", name="radial-dev").via("friendly")
-@example(entry="npz", name="z_rest").via("friendly")
+@example(entry="npz", name="z_thumb").via("friendly")
 @example(entry="label", name='fi"st*/').via("hostile")
 @example(entry="gestures", name="fist\n#include <stdio.h>").via("hostile")
 @example(entry="npz", name="fist??/").via("hostile")

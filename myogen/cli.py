@@ -226,7 +226,7 @@ def _config(**kw):
 
 
 def _load(sources, fmt, gestures, progress):
-    from .importers import demo_path, load_sources
+    from .importers import demo_path, load_sources, warn_if_no_rest
     from .recording import select_gestures
 
     names = parse_gesture_list(gestures) if gestures else None
@@ -238,6 +238,7 @@ def _load(sources, fmt, gestures, progress):
     rec = load_sources(paths, None if fmt == "auto" else fmt, class_names=names, select=names, channels=8)
     if names:
         rec = select_gestures(rec, names)
+    warn_if_no_rest(rec)
     progress(f"{rec.n_frames} frames, {rec.n_channels} channels at {rec.sample_rate:g} Hz, "
              f"gestures: {', '.join(rec.gestures)}")
     return rec, paths
@@ -683,18 +684,25 @@ def _fixed_model_for(model_dir: Path):
 
 
 def _stream(source: Path, fmt: str, channels: int):
-    """The frames of SOURCE as one stream, refused (naming the file) unless it has the model's channel count."""
+    """The frames of SOURCE as one stream, refused (naming the file) unless it has the model's channel count.
+
+    Labels are not used, so a file without them (a LibEMG stream) is read too.
+    """
     from .importers import load_sources
 
-    rec = load_sources([source], None if fmt == "auto" else fmt, channels=channels)
+    rec = load_sources([source], None if fmt == "auto" else fmt, channels=channels, labelled=False)
     rec.require_int8_range(str(source))
     return rec, rec.emg.astype(np.int8)
+
+
+STDOUT = "-"  # --csv -: the CSV on stdout, everything else on stderr
 
 
 @main.command()
 @click.argument("model_dir", type=click.Path(path_type=Path))
 @click.argument("source", type=click.Path(path_type=Path))
-@click.option("--csv", "csv_path", required=True, type=click.Path(path_type=Path), help="CSV file to write.")
+@click.option("--csv", "csv_path", required=True, type=click.Path(path_type=Path, allow_dash=True),
+              help="CSV file to write; - writes it to stdout (messages go to stderr).")
 @click.option("--format", "fmt", type=click.Choice(FORMAT_CHOICES), default="auto", show_default=True)
 @click.option("--force", is_flag=True, help="Replace --csv if it exists (never a file the command reads).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
@@ -702,18 +710,22 @@ def _stream(source: Path, fmt: str, channels: int):
 def predict(model_dir, source, csv_path, fmt, force, quiet):
     """Run every frame of SOURCE through the model, in file order.
 
-    Labels are ignored and nothing is trimmed: the frames form one
-    continuous stream from power-up. Uses the bit-exact fixed-point
-    reference, so the output is what the firmware computes. Writes one row
-    per frame, in order, with the columns gesture,scale_q15 (the gesture's
-    name; the proportional scale as a Q15 integer, 0..32767 = 0..1).
+    SOURCE is any format train reads, or a LibEMG stream file (headerless
+    rows of 8 integers). Labels are ignored and nothing is trimmed: the
+    frames form one continuous stream from power-up. Uses the bit-exact
+    fixed-point reference, so the output is what the firmware computes.
+    Writes one row per frame, in order, with the columns gesture,scale_q15
+    (the gesture's name; the proportional scale as a Q15 integer,
+    0..32767 = 0..1).
     """
     from .reference import predict_stream
 
+    to_stdout = str(csv_path) == STDOUT
     fixed = _fixed_model_for(model_dir)
-    inputs = [("the source", source), ("the model", model_dir / "model.json"),
-              ("the model", model_dir / "generated" / "fixed_model.json")]
-    csv_out = _staged_file(csv_path, force, "--csv", inputs)
+    if not to_stdout:  # stdout is no file: nothing to stage, nothing to replace
+        inputs = [("the source", source), ("the model", model_dir / "model.json"),
+                  ("the model", model_dir / "generated" / "fixed_model.json")]
+        csv_out = _staged_file(csv_path, force, "--csv", inputs)
     progress = Progress(quiet)
     _, frames = _stream(source, fmt, fixed.channels)
     progress(f"running {len(frames)} frames through the fixed-point reference")
@@ -721,9 +733,16 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
     names = np.asarray(fixed.gestures)
     rows = ["gesture,scale_q15"]
     rows += [f"{g},{s}" for g, s in zip(names[results["gesture"]], results["scale_q15"])]
-    csv_out.write("\n".join(rows) + "\n")
+    text = "\n".join(rows) + "\n"
     counts = {g: int(c) for g, c in zip(fixed.gestures, np.bincount(results["gesture"], minlength=len(names)))}
-    click.echo(f"{len(results)} frames -> {csv_path}: " + ", ".join(f"{g} {c}" for g, c in counts.items()))
+    summary = ", ".join(f"{g} {c}" for g, c in counts.items())
+    if to_stdout:
+        click.echo(text, nl=False)
+        if not quiet:
+            click.echo(f"{len(results)} frames -> stdout: {summary}", err=True)
+        return
+    csv_out.write(text)
+    click.echo(f"{len(results)} frames -> {csv_path}: {summary}")
 
 
 @main.command()

@@ -35,7 +35,9 @@ CANONICAL = (
 )
 
 _ALIASES = {
-    "rest": ("neutral", "hibernation", "no_motion", "relax", "relaxed", "none"),
+    # LibEMG's datasets name rest z_rest (sorted last), no_motion or no_movement
+    "rest": ("neutral", "hibernation", "no_motion", "no_movement", "nomotion", "z_rest", "relax", "relaxed",
+             "resting", "rest_state", "none"),
     "flexion": ("wrist_flexion", "flex"),
     "extension": ("wrist_extension", "ext"),
     "radial_deviation": ("radial", "radial_dev", "wrist_radial_deviation"),
@@ -45,6 +47,9 @@ _ALIASES = {
     "fist": ("power_grasp", "hand_close", "close", "closed_hand", "grasp"),
     "hand_open": ("open", "open_hand", "hand_opening"),
 }
+
+# what a rest class may be called (for messages: a recording without one has no rest decision)
+REST_NAMES = ("rest", *_ALIASES["rest"])
 
 _LOOKUP = {name: name for name in CANONICAL}
 for _name, _aliases in _ALIASES.items():

@@ -22,6 +22,8 @@
 
 The definitions follow LibEMG's ``OfflineMetrics`` (``get_AER``,
 ``get_INS``); this is an independent implementation. Labels are integers.
+:func:`with_libemg_names` adds LibEMG's names (``CA``, ``AER``, ``INS``,
+``CONF_MAT``) beside myogen's keys in a summary.
 """
 
 from __future__ import annotations
@@ -133,3 +135,12 @@ def offline_metrics(y_true, y_pred, n_classes: int | None = None,
     if rest_class is not None:
         out["active_error"] = active_error(y_true, y_pred, rest_class)
     return out
+
+
+# LibEMG's metric name -> myogen's key; the JSON carries both (myogen's keys stay as they are)
+LIBEMG_NAMES = {"CA": "accuracy", "AER": "active_error", "INS": "instability", "CONF_MAT": "confusion"}
+
+
+def with_libemg_names(summary: dict) -> dict:
+    """``summary`` with each LibEMG name beside the myogen key it means (where that key is there)."""
+    return {**summary, **{alias: summary[key] for alias, key in LIBEMG_NAMES.items() if key in summary}}

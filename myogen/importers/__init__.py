@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import importlib
 import re
+import warnings
 from pathlib import Path
 
 from ..errors import DataError, MyogenError, ParameterError
-from ..gestures import canonical_name, check_names
+from ..gestures import REST_NAMES, canonical_name, check_names
 from ..recording import Recording, concatenate
 from ..resources import package_file
 
@@ -39,10 +40,12 @@ _MODULES = {
 
 _DIR_PATTERNS = (
     ("cote-allard", re.compile(r"classe_\d+\.dat\Z")),
-    ("libemg", re.compile(r"R_\d+_C_\d+\.csv\Z")),
+    ("libemg", re.compile(r"R_\d+_C_\d+(?:_EMG)?\.csv\Z")),
     ("myo-readings", re.compile(r"\d+\.txt\Z")),
 )
 _FILE_SUFFIXES = {".csv": "csv", ".npz": "npz"}
+# a .csv whose first line is only integers has no header: a LibEMG file (a stream, or one R_<rep>_C_<class>.csv)
+_HEADERLESS = re.compile(rb"\s*[+-]?\d+(\s*,\s*[+-]?\d+)*\s*\Z")
 
 __all__ = [
     "FORMATS",
@@ -52,6 +55,7 @@ __all__ = [
     "load",
     "load_sources",
     "save_npz",
+    "warn_if_no_rest",
 ]
 
 
@@ -74,12 +78,27 @@ def _listing(path: Path) -> list[Path]:
         raise DataError(f"{path}: cannot read the folder ({exc.strerror or exc})") from exc
 
 
+def _headerless(path: Path) -> bool:
+    """Whether the first non-blank line of ``path`` is a row of integers (read no further than it)."""
+    from ._text import open_text, read_head_line
+
+    with open_text(path) as fh:
+        for number in range(1, 1001):  # leading blank lines; a file of nothing else is left to the CSV reader
+            raw = read_head_line(fh, path, number)
+            if raw is None:
+                return False
+            if raw.strip():
+                return _HEADERLESS.match(raw) is not None
+    return False
+
+
 def detect_format(path: str | Path) -> str:
     """The format name (one of :data:`FORMATS`) of a file or folder.
 
     A folder with ``classe_*.dat`` is Côté-Allard, with ``R_*_C_*.csv``
-    LibEMG, with ``<digit>.txt`` myo-readings; a ``.csv`` file is a plain
-    table, a ``.npz`` file myogen's own format.
+    (or LibEMG's ``R_*_C_*_EMG.csv``) LibEMG, with ``<digit>.txt``
+    myo-readings; a ``.csv`` file is a plain table, or a LibEMG file when its
+    first line is integers (no header); a ``.npz`` file myogen's own format.
     """
     path = Path(path)
     if not path.exists():
@@ -98,9 +117,11 @@ def detect_format(path: str | Path) -> str:
             hint = f"; it holds session folders ({shown}): pass those instead"
         raise DataError(
             f"{path}: no recognised recording files in this folder "
-            f"(classe_<i>.dat, R_<rep>_C_<class>.csv or <label>.txt){hint}"
+            f"(classe_<i>.dat, R_<rep>_C_<class>.csv, R_<rep>_C_<class>_EMG.csv or <label>.txt){hint}"
         )
     fmt = _FILE_SUFFIXES.get(path.suffix.lower())
+    if fmt == "csv" and _headerless(path):
+        return "libemg"
     if fmt is None:
         raise DataError(
             f"{path}: unknown recording format (formats: {_formats_text()}; "
@@ -116,12 +137,15 @@ def load(
     *,
     select: tuple[str, ...] | None = None,
     channels: int | None = None,
+    labelled: bool = True,
 ) -> Recording:
     """Load one file or folder (format detected when ``fmt`` is None).
 
     ``select`` (gesture names) keeps only those gestures: the files and
     lines of the others are neither validated nor, where the layout allows,
     read. ``channels`` is the channel count the data must have.
+    ``labelled=False`` is for readers that ignore the labels (predict,
+    verify): a LibEMG stream file, which has none, is accepted.
     """
     path = Path(path)
     if fmt is not None and fmt not in FORMATS:
@@ -139,7 +163,9 @@ def load(
         elif not path.exists():
             raise DataError(f"{path}: no such file or folder")
         module = importlib.import_module(f".{_MODULES[fmt]}", __name__)
-        rec = module.load(path, class_names=names, select=wanted, channels=channels)
+        # only the text layouts whose labels can be missing or unnamed take it
+        extra = {"labelled": False} if not labelled and fmt in ("libemg", "csv") else {}
+        rec = module.load(path, class_names=names, select=wanted, channels=channels, **extra)
     except OSError as exc:  # a path the system refuses (too long, unreadable, vanished)
         raise DataError(f"{str(path)[:200]}: cannot read ({exc.strerror or exc})") from exc
     if channels is not None:
@@ -168,6 +194,7 @@ def load_sources(
     *,
     select: tuple[str, ...] | None = None,
     channels: int | None = None,
+    labelled: bool = True,
 ) -> Recording:
     """Load every path and combine them with :func:`myogen.recording.concatenate`.
 
@@ -181,12 +208,26 @@ def load_sources(
         select: keep only these gestures (the CLI's ``--gestures`` too):
             files and lines of other gestures are not validated.
         channels: the channel count every path must have (an error names the file).
+        labelled: False when the labels are not used (predict, verify): a
+            LibEMG stream file (no labels) is accepted then, refused otherwise.
     """
     paths = list(paths)
     if not paths:
         raise DataError("no recording given")
-    recs = [load(p, fmt=fmt, class_names=class_names, select=select, channels=channels) for p in paths]
+    recs = [load(p, fmt=fmt, class_names=class_names, select=select, channels=channels, labelled=labelled)
+            for p in paths]
     return recs[0] if len(recs) == 1 else concatenate(recs)
+
+
+def warn_if_no_rest(rec: Recording) -> None:
+    """Warn when no gesture of ``rec`` is rest: a model trained on it has no rest decision."""
+    if "rest" in rec.gestures:
+        return
+    warnings.warn(MyogenWarning(
+        f"no rest class in {', '.join(rec.sources) or 'the recording'} (gestures: {', '.join(rec.gestures)}): "
+        f"training without rest disables the rest decision (every frame is some gesture); rest is "
+        f"recognised as {', '.join(REST_NAMES)}"
+    ), stacklevel=2)
 
 
 def save_npz(rec: Recording, path: str | Path) -> Path:

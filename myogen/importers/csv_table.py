@@ -119,8 +119,13 @@ def load(
     *,
     select: tuple[str, ...] | None = None,
     channels: int | None = None,
+    labelled: bool = True,
 ) -> Recording:
-    """Load one CSV file (only the rows of ``select``'s gestures, when given)."""
+    """Load one CSV file (only the rows of ``select``'s gestures, when given).
+
+    ``labelled=False`` (predict, verify): the label column is read but not
+    interpreted, so class numbers need no ``--gestures``.
+    """
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: not a file")
@@ -129,7 +134,7 @@ def load(
         table = read_table(
             path, n_ch + 2, f"{n_ch} channels, label and repetition", str_col=n_ch, fh=fh, first_line=first
         )
-    names = _gesture_names(table, class_names, select)
+    names = _gesture_names(table, class_names, select) if labelled else ["unlabelled"] * len(table.token_text)
     # gesture order: class-name order when given, then first appearance
     present = [n for n in dict.fromkeys(n for _, n in sorted(zip(table.token_line, names)) if n is not None)]
     order = sorted(

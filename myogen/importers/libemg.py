@@ -1,16 +1,23 @@
-"""The LibEMG screen-guided-training layout.
+"""The LibEMG layouts: a screen-guided-training folder, or one stream file.
 
-A folder holds ``R_<rep>_C_<class>.csv`` files, one line of 8
-comma-separated integers per 200 Hz sample, no label column. Class names
+A trial folder holds ``R_<rep>_C_<class>.csv`` files (LibEMG writes
+``R_<rep>_C_<class>_EMG.csv`` beside the other modalities' files; both
+names are read, never both for one file), one line of 8 comma-separated
+integers per 200 Hz sample, no header and no label column. Class names
 come from ``metadata.json`` beside them (LibEMG writes one: keys end in the
 file name, values give ``class_name``) or, without it, from ``class_names``
 (the CLI's ``--gestures``, in class-index order). Each file is one segment.
+
+A stream file is one headerless file of the same lines (LibEMG's raw
+stream log): it has no labels, so only a reader that ignores labels
+(``labelled=False``: predict, verify) accepts it.
 """
 
 from __future__ import annotations
 
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -20,14 +27,24 @@ from ..gestures import canonical_name
 from ..limits import MAX_FRAMES, MAX_METADATA_BYTES
 from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
-from . import is_selected
+from . import MyogenWarning, is_selected
 from ._text import check_int8, read_table
 
-_FILE = re.compile(r"R_(\d+)_C_(\d+)\.csv\Z")
+_FILE = re.compile(r"R_(\d+)_C_(\d+)(?:_EMG)?\.csv\Z")
+_STEM = re.compile(r"(R_\d+_C_\d+)(?:_EMG)?(?:\.csv)?\Z")
+
+# the one gesture of a recording read without labels (a stream file; a class with no name)
+UNLABELLED = "unlabelled"
+
+
+def _stem(name: str) -> str:
+    """``R_0_C_1`` for ``R_0_C_1.csv``, ``R_0_C_1_EMG.csv`` or ``R_0_C_1``: how files and metadata keys meet."""
+    m = _STEM.match(name)
+    return m.group(1) if m else name
 
 
 def read_metadata(folder: Path) -> dict[str, str]:
-    """File name -> class name from ``metadata.json`` (empty if there is none)."""
+    """File stem (``R_0_C_1``) -> class name from ``metadata.json`` (empty if there is none)."""
     meta = folder / "metadata.json"
     if not meta.is_file():
         return {}
@@ -48,8 +65,46 @@ def read_metadata(folder: Path) -> dict[str, str]:
             name = value["class_name"]
             if not isinstance(name, str):
                 raise DataError(f"{meta}: class_name for {key!r} must be a string, got {name!r}")
-            names[key.replace("\\", "/").rsplit("/", 1)[-1]] = name
+            names[_stem(key.replace("\\", "/").rsplit("/", 1)[-1])] = name
     return names
+
+
+def _check_files_unique(folder: Path, found: list[tuple[tuple[int, ...], Path]]) -> None:
+    """R_0_C_1.csv and R_0_C_1_EMG.csv together would read one repetition twice."""
+    seen: dict[tuple[int, ...], Path] = {}
+    for key, file in found:
+        if key in seen:
+            raise DataError(
+                f"{folder}: {seen[key].name} and {file.name} are both repetition {key[0]} of class {key[1]}; "
+                "keep one of them"
+            )
+        seen[key] = file
+
+
+def _check_metadata_files(folder: Path, meta: dict[str, str], stems: set[str], select) -> None:
+    """Classes the metadata names but no file holds: an error (the model would silently lack them);
+    single missing repetitions of a class that has files: a warning."""
+    missing: dict[str, list[str]] = {}
+    for stem, name in meta.items():
+        if stem not in stems and _STEM.match(stem) and is_selected(name, select):
+            missing.setdefault(name, []).append(stem)
+    if not missing:
+        return
+    present = {meta[s] for s in stems if s in meta}
+    absent = {name: files for name, files in missing.items() if name not in present}
+    where = folder / "metadata.json"
+    if absent:
+        listed = "; ".join(f"{name!r} ({', '.join(f + '.csv' for f in files[:3])}{', ...' if len(files) > 3 else ''})"
+                           for name, files in absent.items())
+        raise DataError(
+            f"{where}: names {len(absent)} class(es) with no file in {folder}: {listed}; "
+            "restore the files, or pick the classes that are there with --gestures"
+        )
+    files = sorted(f + ".csv" for fs in missing.values() for f in fs)
+    warnings.warn(MyogenWarning(
+        f"{where}: {len(files)} file(s) it names are not in {folder} ({', '.join(files[:4])}"
+        f"{', ...' if len(files) > 4 else ''}); reading the repetitions that are there"
+    ), stacklevel=2)
 
 
 def _check_one_name_per_class(folder: Path, files: list[tuple[int, int, Path]], names: list[str]) -> None:
@@ -78,26 +133,38 @@ def load(
     *,
     select: tuple[str, ...] | None = None,
     channels: int | None = None,
+    labelled: bool = True,
 ) -> Recording:
-    """Load one LibEMG folder; with ``select``, only the files of those gestures are read.
+    """Load one LibEMG folder (or stream file); with ``select``, only the files of those gestures are read.
 
-    The 8 channels are fixed by the layout.
+    ``labelled=False`` is for readers that ignore labels: a stream file is
+    accepted, and a class without a name is not an error. The 8 channels
+    are fixed by the layout.
     """
     path = Path(path)
+    if path.is_file():
+        return _load_stream(path, labelled)
     if not path.is_dir():
         raise DataError(f"{path}: the LibEMG layout is a folder of R_<rep>_C_<class>.csv files")
-    files = [(rep, cls, p) for (rep, cls), p in matching_files(path, _FILE, "R_<rep>_C_<class>.csv", "LibEMG")]
+    found = matching_files(path, _FILE, "R_<rep>_C_<class>.csv (or R_<rep>_C_<class>_EMG.csv)", "LibEMG")
+    _check_files_unique(path, found)
+    files = [(rep, cls, p) for (rep, cls), p in found]
     meta = read_metadata(path)
+    if labelled:
+        _check_metadata_files(path, meta, {_stem(p.name) for _, _, p in files}, select)
 
     def name_of(cls: int, file: Path) -> str | None:
         """The file's gesture, None if it is not selected."""
-        if file.name in meta:
-            if not is_selected(meta[file.name], select):
+        stem = _stem(file.name)
+        if stem in meta:
+            if not is_selected(meta[stem], select):
                 return None
-            return canonical_name(meta[file.name], f"{path / 'metadata.json'}, class_name for {file.name}")
+            return canonical_name(meta[stem], f"{path / 'metadata.json'}, class_name for {file.name}")
         if select is not None and (class_names is None or cls >= len(class_names)):
             return None  # a class no name is given for was not asked for
         if class_names is None:
+            if not labelled:
+                return UNLABELLED
             where = "has no entry for it" if meta else "is missing"
             raise DataError(
                 f"{file}: no class name for class {cls} ({path / 'metadata.json'} {where}); "
@@ -114,7 +181,10 @@ def load(
     named = [(f, name_of(f[1], f[2])) for f in files]
     files = [f for f, name in named if name is not None]
     names = [name for _, name in named if name is not None]
-    _check_one_name_per_class(path, files, names)  # the selected classes: the others are not used
+    if labelled:
+        _check_one_name_per_class(path, files, names)  # the selected classes: the others are not used
+    else:  # labels are ignored: one gesture, so that no naming problem can stop the frames
+        names = [UNLABELLED] * len(files)
     gestures: list[str] = []
     for (_, cls, _), name in sorted(zip(files, names), key=lambda t: t[0][1]):
         if name not in gestures:
@@ -126,3 +196,16 @@ def load(
         check_int8(table, table.ints)
         parts.append((table.ints.astype(np.int16), gestures.index(name), rep))
     return stack_segments(parts, tuple(gestures), path)
+
+
+def _load_stream(path: Path, labelled: bool) -> Recording:
+    """One headerless file of samples: a single segment with no labels."""
+    if labelled:
+        hint = ("pass its trial folder" if _FILE.match(path.name)
+                else "train and evaluate need a trial folder of R_<rep>_C_<class>.csv files")
+        raise DataError(
+            f"{path}: a headerless LibEMG file has no labels ({hint}; predict and verify read a stream file)"
+        )
+    table = read_table(path, MYO_CHANNELS, f"{MYO_CHANNELS} channels", max_rows=MAX_FRAMES)
+    check_int8(table, table.ints)
+    return stack_segments([(table.ints.astype(np.int16), 0, 0)], (UNLABELLED,), path)
