@@ -71,8 +71,14 @@ def one_trial_file_to_train(d):
     return ["train", folder / "R_0_C_1.csv"], ["R_0_C_1.csv", "has no labels", "pass its trial folder"]
 
 
+def headerless_table_to_train(d):
+    path = d / "table.csv"
+    path.write_text("1,2,3,4,5,6,7,8,0,0\n" * 50)
+    return ["train", path], ["table.csv", "10 integers and no header", "c0,c1,c2,c3,c4,c5,c6,c7,label,repetition"]
+
+
 TRAIN_CASES = [metadata_class_without_file, emg_and_plain_name_for_one_file, stream_file_to_train,
-               stream_file_to_evaluate, one_trial_file_to_train]
+               stream_file_to_evaluate, one_trial_file_to_train, headerless_table_to_train]
 
 
 def _id(make) -> str:
@@ -105,7 +111,19 @@ def model(tmp_path_factory) -> Path:
 
 
 def stream_seven_columns(d):
-    return _stream(d / "seven.csv", columns=7), ["seven.csv", "line 1", "7 comma-separated fields", "expected 8"]
+    return _stream(d / "seven.csv", columns=7), ["seven.csv", "line 1", "7 integers and no header", "has 8 per line"]
+
+
+def stream_later_line_seven_columns(d):
+    path = d / "short.csv"
+    path.write_text("1,2,3,4,5,6,7,8\n" * 10000 + "1,2,3,4,5,6,7\n" * 20)
+    return path, ["short.csv", "line 10001", "7 fields, expected 8"]
+
+
+def headerless_table_with_labels(d):
+    path = d / "table.csv"
+    path.write_text("1,2,3,4,5,6,7,8,0,0\n" * 50)
+    return path, ["table.csv", "line 1", "10 integers and no header", "c0,c1,c2,c3,c4,c5,c6,c7,label,repetition"]
 
 
 def stream_value_300(d):
@@ -118,7 +136,8 @@ def stream_too_many_bad_lines(d):
     return path, ["broken.csv", "line 21"]
 
 
-PREDICT_CASES = [stream_seven_columns, stream_value_300, stream_too_many_bad_lines]
+PREDICT_CASES = [stream_seven_columns, stream_later_line_seven_columns, headerless_table_with_labels, stream_value_300,
+                 stream_too_many_bad_lines]
 
 
 @pytest.mark.parametrize("make", PREDICT_CASES, ids=[_id(c) for c in PREDICT_CASES])

@@ -157,12 +157,17 @@ def _as_every_format(frames: np.ndarray, root: Path) -> dict[str, Path]:
     out["libemg-stream"] = root / "stream.csv"
     out["libemg-stream"].write_text(_rows(frames))
     (root / "trial").mkdir()
-    (root / "trial" / "R_0_C_3_EMG.csv").write_text(_rows(frames))  # no metadata: no class name needed
+    (root / "trial" / "R_0_C_3_EMG.csv").write_text(_rows(frames))  # no usable metadata: no class name needed
     out["libemg-folder"] = root / "trial"
     numbered = root / "numbered.csv"  # class numbers: predict needs no --gestures
     numbered.write_text("c0,c1,c2,c3,c4,c5,c6,c7,label,repetition\n"
                         + "".join(",".join(map(str, r)) + ",4,0\n" for r in frames))
     out["csv-numbered"] = numbered
+    named = root / "named.csv"  # a label train would refuse: predict does not read labels as names
+    named.write_text("c0,c1,c2,c3,c4,c5,c6,c7,label,repetition\n"
+                     + "".join(",".join(map(str, r)) + ",not*a gesture,0\n" for r in frames))
+    out["csv-unreadable-labels"] = named
+    (root / "trial" / "metadata.json").write_text("{broken")  # ignored too: it only names classes
     (root / "myo").mkdir()
     (root / "myo" / "0.txt").write_text("".join(",".join(map(str, r)) + ",0\n" for r in frames))
     out["myo-readings"] = root / "myo"
@@ -190,6 +195,9 @@ def test_predict_reads_every_format_alike(model: Path, tmp_path: Path) -> None:
     assert len(set(reference.splitlines()[1:])) > 1  # rest and a gesture: a comparison that can fail
     for name, text in outputs.items():
         assert text == reference, name
+    # train does read those labels
+    refused = run_cli("train", sources["csv-unreadable-labels"], "--out", tmp_path / "m", *FAST)
+    assert refused.exit_code == 2 and "not*a gesture" in refused.output, refused.output
 
 
 def test_predict_to_stdout_is_the_csv_exactly(model: Path, libemg_root: Path, tmp_path: Path) -> None:

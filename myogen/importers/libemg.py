@@ -28,7 +28,7 @@ from ..limits import MAX_FRAMES, MAX_METADATA_BYTES
 from ..recording import MYO_CHANNELS, Recording
 from ._files import matching_files, stack_segments
 from . import MyogenWarning, is_selected
-from ._text import check_int8, read_table
+from ._text import check_int8, open_text, read_head_line, read_table
 
 _FILE = re.compile(r"R_(\d+)_C_(\d+)(?:_EMG)?\.csv\Z")
 _STEM = re.compile(r"(R_\d+_C_\d+)(?:_EMG)?(?:\.csv)?\Z")
@@ -149,9 +149,10 @@ def load(
     found = matching_files(path, _FILE, "R_<rep>_C_<class>.csv (or R_<rep>_C_<class>_EMG.csv)", "LibEMG")
     _check_files_unique(path, found)
     files = [(rep, cls, p) for (rep, cls), p in found]
+    if not labelled:  # labels are ignored: no name (nor metadata.json) can stop the frames
+        return _stack(path, files, [UNLABELLED] * len(files))
     meta = read_metadata(path)
-    if labelled:
-        _check_metadata_files(path, meta, {_stem(p.name) for _, _, p in files}, select)
+    _check_metadata_files(path, meta, {_stem(p.name) for _, _, p in files}, select)
 
     def name_of(cls: int, file: Path) -> str | None:
         """The file's gesture, None if it is not selected."""
@@ -163,8 +164,6 @@ def load(
         if select is not None and (class_names is None or cls >= len(class_names)):
             return None  # a class no name is given for was not asked for
         if class_names is None:
-            if not labelled:
-                return UNLABELLED
             where = "has no entry for it" if meta else "is missing"
             raise DataError(
                 f"{file}: no class name for class {cls} ({path / 'metadata.json'} {where}); "
@@ -181,10 +180,12 @@ def load(
     named = [(f, name_of(f[1], f[2])) for f in files]
     files = [f for f, name in named if name is not None]
     names = [name for _, name in named if name is not None]
-    if labelled:
-        _check_one_name_per_class(path, files, names)  # the selected classes: the others are not used
-    else:  # labels are ignored: one gesture, so that no naming problem can stop the frames
-        names = [UNLABELLED] * len(files)
+    _check_one_name_per_class(path, files, names)  # the selected classes: the others are not used
+    return _stack(path, files, names)
+
+
+def _stack(path: Path, files: list[tuple[int, int, Path]], names: list[str]) -> Recording:
+    """Read each (rep, class, file) as one segment of gesture ``names[i]``."""
     gestures: list[str] = []
     for (_, cls, _), name in sorted(zip(files, names), key=lambda t: t[0][1]):
         if name not in gestures:
@@ -200,6 +201,13 @@ def load(
 
 def _load_stream(path: Path, labelled: bool) -> Recording:
     """One headerless file of samples: a single segment with no labels."""
+    fields = _first_line_fields(path)
+    if fields != MYO_CHANNELS:  # not a stream: perhaps a plain CSV without its header
+        raise DataError(
+            f"{path}, line 1: {fields} integers and no header: a LibEMG stream file has {MYO_CHANNELS} per line "
+            f"(one per channel); a plain CSV table needs the header "
+            f"{','.join(f'c{i}' for i in range(MYO_CHANNELS))},label,repetition"
+        )
     if labelled:
         hint = ("pass its trial folder" if _FILE.match(path.name)
                 else "train and evaluate need a trial folder of R_<rep>_C_<class>.csv files")
@@ -209,3 +217,13 @@ def _load_stream(path: Path, labelled: bool) -> Recording:
     table = read_table(path, MYO_CHANNELS, f"{MYO_CHANNELS} channels", max_rows=MAX_FRAMES)
     check_int8(table, table.ints)
     return stack_segments([(table.ints.astype(np.int16), 0, 0)], (UNLABELLED,), path)
+
+
+def _first_line_fields(path: Path) -> int:
+    """The number of comma-separated fields on the first non-blank line (0 for a blank file)."""
+    with open_text(path) as fh:
+        number = 0
+        while (raw := read_head_line(fh, path, number := number + 1)) is not None:
+            if raw.strip():
+                return raw.count(b",") + 1
+    return 0
