@@ -598,8 +598,15 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
             click.echo(f"{name:<24}{_pct(c['accuracy_k1']):>8}{_pct(c['best_accuracy']):>8}{c['best_k']:>8}"
                        f"{sweep['relative_k'][c['best_k'] - 1]:>9.4f}")
     if json_path is not None:
-        json_out.write(json.dumps(result, indent=1, sort_keys=True) + "\n")
+        json_out.write(json.dumps(_with_libemg_names(result), indent=1, sort_keys=True) + "\n")
         progress(f"wrote {json_path}")
+
+
+def _with_libemg_names(result: dict) -> dict:
+    """evaluate's JSON: each method's figures also under LibEMG's names (CA, AER, INS, CONF_MAT)."""
+    from .metrics import with_libemg_names
+
+    return {**result, "methods": {m: with_libemg_names(r) for m, r in result["methods"].items()}}
 
 
 def _check_across_usage(sources, train_sources, test_sources, k_sweep) -> None:
@@ -643,7 +650,7 @@ def _evaluate_across(train_sources, test_sources, config, method_list, json_path
     progress.close()
     click.echo(_across_table(result))
     if json_path is not None:
-        json_out.write(json.dumps(result, indent=1, sort_keys=True) + "\n")
+        json_out.write(json.dumps(_with_libemg_names(result), indent=1, sort_keys=True) + "\n")
         progress(f"wrote {json_path}")
 
 

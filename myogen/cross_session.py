@@ -42,7 +42,7 @@ from .decision import DecisionConfig, DecisionModel, fit_decision
 from .envelope import LowpassDesign
 from .errors import DataError, ParameterError
 from .knn import KNNClassifier, mahalanobis_map, nearest_index
-from .metrics import balanced_accuracy, confusion_matrix, false_activation, gesture_accuracy, with_libemg_names
+from .metrics import balanced_accuracy, confusion_matrix, false_activation, gesture_accuracy
 from .normalization import normalize
 from .pipeline import (METHODS, REDUCTION_OF_METHOD, Features, TrainingConfig, compute_envelope, extract_features,
                        feature_step, fit_prototypes)
@@ -265,7 +265,7 @@ def score_sessions(model: Predictor, tests: Sequence[Session], gestures: tuple[s
         fig, conf = score_session(model, sess, gestures, smooth)
         confusion += conf
         per.append({"source": sess.name, **fig, "frames": int(conf.sum()), "confusion": conf.tolist()})
-    return with_libemg_names({**mean_scores(per), "sessions": per, "confusion": confusion.tolist()})
+    return {**mean_scores(per), "sessions": per, "confusion": confusion.tolist()}
 
 
 # -- `myogen evaluate --train ... --test ...` ---------------------------------------------

@@ -23,8 +23,7 @@ from .limits import (MAX_FALSE_ACTIVATION, MAX_FEATURE_RATE_HZ, MAX_K, MAX_PRESE
                      MAX_REDUCTION_WORK, MAX_REST_PROTOTYPES, MAX_RFF_COMPONENTS, MAX_RIDGE_ALPHA, MAX_SEED,
                      MAX_SETTLE_S, MIN_FEATURE_RATE_HZ, MIN_LEARNING_RATE)
 from .knn import KNNClassifier, knn_sweep_accuracy, mahalanobis_map
-from .metrics import (active_error, balanced_accuracy, confusion_matrix, false_activation, gesture_accuracy, instability,
-                      with_libemg_names)
+from .metrics import active_error, balanced_accuracy, confusion_matrix, false_activation, gesture_accuracy, instability
 from .model import METRICS, Model
 from .normalization import check_normalization, normalize
 from .proportional import RULES, RestGate, check_gate_parameters, magnitude
@@ -607,7 +606,7 @@ def evaluate(
             summary["max_fixed_disagreement"] = max(f["fixed_disagreement"] for f in per_fold)
         summary["folds"] = per_fold
         summary["confusion"] = confusion.tolist()
-        results[method] = with_libemg_names(summary)  # CA, AER, INS, CONF_MAT for LibEMG users
+        results[method] = summary
     return {
         "methods": results,
         "gestures": list(feats.gestures),
