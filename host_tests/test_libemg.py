@@ -227,6 +227,18 @@ def test_predict_to_stdout_refusal_writes_nothing_to_stdout(model: Path, tmp_pat
     assert proc.stderr.decode().startswith("myogen: error: ") and "seven.csv" in proc.stderr.decode()
 
 
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no host C compiler")
+def test_verify_reads_a_stream_file(model: Path, libemg_root: Path) -> None:
+    stream = libemg_root / "stream" / "raw_emg.csv"
+    result = subprocess.run([sys.executable, "-m", "myogen.cli", "verify", str(model), str(stream), "--no-qemu",
+                             "--json", "--quiet"], capture_output=True, env={**os.environ, "PYTHONPATH": str(REPO)},
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["frames"] == 4900 and report["targets"]["native"]["compared"] == 4900
+    assert report["mismatches"] == 0
+
+
 # -- LibEMG's metric names in evaluate's JSON ---------------------------------------------
 def _check_aliases(summary: dict) -> None:
     for alias, key in LIBEMG_NAMES.items():
