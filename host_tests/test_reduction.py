@@ -194,16 +194,16 @@ def test_mean_init_extras_are_spread_over_classes():
 
 def test_too_few_prototypes_names_the_option():
     X, y = _blobs(2, n_classes=4)
-    with pytest.raises(ParameterError, match="--prototypes"):
+    with pytest.raises(ParameterError, match="n_prototypes"):
         DSM(n_prototypes=3).fit(X, y)
-    with pytest.raises(ParameterError, match="--prototypes"):
+    with pytest.raises(ParameterError, match="n_prototypes"):
         LVQ3(n_prototypes=2).fit(X, y)
 
 
 def test_more_prototypes_than_a_class_has_samples():
     X = np.array([[0.0], [1.0], [5.0], [6.0], [7.0]])
     y = np.array([0, 0, 1, 1, 1])
-    with pytest.raises(ParameterError, match="--prototypes"):
+    with pytest.raises(ParameterError, match="n_prototypes"):
         DSM(n_prototypes=8, init="random").fit(X, y)
 
 

@@ -65,22 +65,22 @@ class _RidgeOutputs(ClassifierMixin, BaseEstimator):
         return np.hstack([F, np.ones((F.shape[0], 1))])
 
     def fit(self, X, y):
-        alpha = _positive("--alpha", self.alpha, allow_zero=True)
+        alpha = _positive("alpha", self.alpha, allow_zero=True)
         try:
             threshold = float(self.threshold)
         except (TypeError, ValueError):
             threshold = float("nan")
         if math.isnan(threshold):
-            raise ParameterError(f"--threshold must be a number (got {self.threshold!r})")
+            raise ParameterError(f"threshold must be a number (got {self.threshold!r})")
         X = check_X(X)
-        y = check_labels(y, X.shape[0])
+        y = check_labels(y, X.shape[0], estimator=type(self).__name__)
         classes = np.unique(y)
         if classes.size < 2:
-            raise DataError(f"a classifier needs at least 2 classes (got {classes.size})")
+            raise DataError(f"a classifier needs at least 2 classes, got {classes.size} class")
         if self.rest_class is not None:
             if self.rest_class not in set(classes.tolist()):
                 raise ParameterError(
-                    f"--rest-class {self.rest_class!r} is not one of the labels {classes.tolist()}"
+                    f"rest_class {self.rest_class!r} is not one of the labels {classes.tolist()}"
                 )
             outputs = classes[classes != self.rest_class]
         else:
@@ -109,7 +109,7 @@ class _RidgeOutputs(ClassifierMixin, BaseEstimator):
     def decision_function(self, X) -> np.ndarray:
         """The raw outputs, shape (n, len(output_classes_))."""
         self._check_fitted("coef_")
-        X = check_X(X, n_features=self.n_features_in_)
+        X = check_X(X, n_features=self.n_features_in_, estimator=type(self).__name__)
         out = np.empty((X.shape[0], self.coef_.shape[1]))
         for start in range(0, X.shape[0], _BLOCK_ROWS):
             out[start:start + _BLOCK_ROWS] = self._design(X[start:start + _BLOCK_ROWS]) @ self.coef_
@@ -173,14 +173,14 @@ class RFFRidgeClassifier(_RidgeOutputs):
     def _prepare(self, X: np.ndarray) -> None:
         if (not isinstance(self.n_components, (int, np.integer)) or isinstance(self.n_components, bool)
                 or self.n_components < 1):
-            raise ParameterError(f"--components must be a positive integer (got {self.n_components!r})")
+            raise ParameterError(f"n_components must be a positive integer (got {self.n_components!r})")
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ParameterError(f"--seed must be an integer >= 0 (got {self.seed!r})")
+            raise ParameterError(f"seed must be an integer >= 0 (got {self.seed!r})")
         seed = int(self.seed)
         if self.sigma is None:
             sigma = median_heuristic(X, Generator(PCG64(SeedSequence(seed, spawn_key=(1,)))))
         else:
-            sigma = _positive("--sigma", self.sigma)
+            sigma = _positive("sigma", self.sigma)
         rng = Generator(PCG64(SeedSequence(seed, spawn_key=(0,))))
         D = int(self.n_components)
         self.sigma_ = sigma

@@ -46,7 +46,7 @@ from typing import Iterator, Sequence
 import numpy as np
 
 from .errors import DataError, ParameterError
-from .estimator import BaseEstimator, ClassifierMixin, check_labels, check_X
+from .estimator import BaseEstimator, ClassifierMixin, check_int_labels, check_labels, check_X
 
 METRICS = ("euclidean", "manhattan", "chebyshev", "mahalanobis")
 #: weighting name -> exponent p of the weight ``d ** -p``
@@ -66,24 +66,24 @@ _SQUARED = ("euclidean", "mahalanobis")
 
 def check_metric(metric: str) -> str:
     if metric not in METRICS:
-        raise ParameterError(f"--metric must be one of {', '.join(METRICS)} (got {metric!r})")
+        raise ParameterError(f"metric must be one of {', '.join(METRICS)} (got {metric!r})")
     return metric
 
 
 def check_weighting(weighting: str) -> str:
     if weighting not in WEIGHTINGS:
         raise ParameterError(
-            f"--weighting must be one of {', '.join(WEIGHTINGS)} (got {weighting!r})"
+            f"weighting must be one of {', '.join(WEIGHTINGS)} (got {weighting!r})"
         )
     return weighting
 
 
 def _check_k(k, n_train: int) -> int:
     if isinstance(k, (bool, np.bool_)) or not isinstance(k, (int, np.integer)):
-        raise ParameterError(f"--k must be an integer (got {k!r})")
+        raise ParameterError(f"k must be an integer (got {k!r})")
     k = int(k)
     if not 1 <= k <= n_train:
-        raise ParameterError(f"--k must lie between 1 and the {n_train} training samples (got {k})")
+        raise ParameterError(f"k must lie between 1 and n_samples = {n_train} (the training samples), got {k}")
     return k
 
 
@@ -353,6 +353,9 @@ class KNNClassifier(ClassifierMixin, BaseEstimator):
     metric : ``euclidean`` | ``manhattan`` | ``chebyshev`` | ``mahalanobis``.
     weighting : ``uniform`` | ``inv_sqrt`` | ``inverse`` | ``inv_square`` | ``inv_cube``.
 
+    Labels may be integers or strings: ``classes_`` holds them (sorted) and
+    ``predict`` returns them.
+
     Fitted attributes: ``classes_`` (sorted labels), ``n_features_in_``,
     ``n_samples_fit_``, ``VI_`` (Mahalanobis only: inverse covariance).
     See the module docstring for the tie, exact-match and chunking rules.
@@ -367,7 +370,7 @@ class KNNClassifier(ClassifierMixin, BaseEstimator):
         check_metric(self.metric)
         check_weighting(self.weighting)
         X = check_X(X)
-        y = check_labels(y, X.shape[0])
+        y = check_labels(y, X.shape[0], estimator=type(self).__name__)
         _check_k(self.k, X.shape[0])
         self.classes_, y_enc = np.unique(y, return_inverse=True)
         self.n_features_in_ = X.shape[1]
@@ -379,7 +382,7 @@ class KNNClassifier(ClassifierMixin, BaseEstimator):
 
     def predict(self, X) -> np.ndarray:
         self._check_fitted("_fitted")
-        X = check_X(X, n_features=self.n_features_in_)
+        X = check_X(X, n_features=self.n_features_in_, estimator=type(self).__name__)
         k = _check_k(self.k, self.n_samples_fit_)
         if k == 1:
             enc = self._fitted.predict_nn(X)
@@ -402,7 +405,7 @@ def knn_sweep(X_train, y_train, X_test, ks: Sequence[int], metric: str = "euclid
     check_weighting(weighting)
     X_train = check_X(X_train, "X_train")
     X_test = check_X(X_test, "X_test", n_features=X_train.shape[1])
-    y = check_labels(y_train, X_train.shape[0], "y_train")
+    y = check_int_labels(y_train, X_train.shape[0], "y_train")
     if y.min() < 0:
         raise DataError("y_train labels must be 0 .. n_classes-1")
     if n_classes is None:
@@ -411,7 +414,7 @@ def knn_sweep(X_train, y_train, X_test, ks: Sequence[int], metric: str = "euclid
         raise DataError(f"y_train has label {int(y.max())}, but n_classes is {n_classes}")
     ks_arr = np.array([_check_k(k, X_train.shape[0]) for k in ks], dtype=np.int64)
     if ks_arr.size == 0:
-        raise ParameterError("--k: the sweep needs at least one k")
+        raise ParameterError("ks: the sweep needs at least one k")
     fitted = _Fitted(X_train, y, metric, int(n_classes))
     return fitted.predict_ks(X_test, ks_arr, weighting)
 
@@ -428,13 +431,13 @@ def knn_sweep_accuracy(X_train, y_train, X_test, y_test, ks: Sequence[int], metr
     check_weighting(weighting)
     X_train = check_X(X_train, "X_train")
     X_test = check_X(X_test, "X_test", n_features=X_train.shape[1])
-    y = check_labels(y_train, X_train.shape[0], "y_train")
+    y = check_int_labels(y_train, X_train.shape[0], "y_train")
     y_test = np.asarray(y_test, dtype=np.int64)
     if y_test.shape != (X_test.shape[0],):
         raise DataError(f"{X_test.shape[0]} test samples but {y_test.size} test labels")
     n_classes = int(max(y.max(), y_test.max())) + 1 if n_classes is None else n_classes
     ks_arr = np.array([_check_k(k, X_train.shape[0]) for k in ks], dtype=np.int64)
     if ks_arr.size == 0:
-        raise ParameterError("--k: the sweep needs at least one k")
+        raise ParameterError("ks: the sweep needs at least one k")
     fitted = _Fitted(X_train, y, metric, int(n_classes))
     return fitted.correct_ks(X_test, y_test, ks_arr, weighting) / max(1, X_test.shape[0])

@@ -130,7 +130,7 @@ def initial_prototypes(X: np.ndarray, y_enc: np.ndarray, n_classes: int, n_proto
     for c, idx in enumerate(members):
         if picks[c] > idx.size:
             raise ParameterError(
-                f"--prototypes {n_prototypes}: class {classes[c] if classes is not None else c!r} would need "
+                f"n_prototypes {n_prototypes}: class {classes[c] if classes is not None else c!r} would need "
                 f"{picks[c]} samples for its prototypes (init {init!r}) but has {idx.size}"
             )
         if centres is not None:
@@ -254,12 +254,12 @@ class _PrototypeReduction(ClassifierMixin, BaseEstimator):
     def _check_params(self) -> None:
         if self.n_prototypes is not None and (not _is_int(self.n_prototypes)
                                               or self.n_prototypes < 1):
-            raise ParameterError(f"--prototypes must be a positive integer (got {self.n_prototypes!r})")
+            raise ParameterError(f"n_prototypes must be a positive integer (got {self.n_prototypes!r})")
         if not _is_int(self.iterations) or self.iterations < 0:
-            raise ParameterError(f"--iterations must be an integer >= 0 (got {self.iterations!r})")
+            raise ParameterError(f"iterations must be an integer >= 0 (got {self.iterations!r})")
         if self.iteration_unit not in ITERATION_UNITS:
             raise ParameterError(
-                f"--iteration-unit must be one of {', '.join(ITERATION_UNITS)} "
+                f"iteration_unit must be one of {', '.join(ITERATION_UNITS)} "
                 f"(got {self.iteration_unit!r})"
             )
         try:
@@ -267,32 +267,32 @@ class _PrototypeReduction(ClassifierMixin, BaseEstimator):
         except (TypeError, ValueError):
             rate = float("nan")
         if not (math.isfinite(rate) and rate > 0):
-            raise ParameterError(f"--learning-rate must be a positive number (got {self.learning_rate!r})")
+            raise ParameterError(f"learning_rate must be a positive number (got {self.learning_rate!r})")
         if self.init not in INITS:
-            raise ParameterError(f"--init must be one of {', '.join(INITS)} (got {self.init!r})")
+            raise ParameterError(f"init must be one of {', '.join(INITS)} (got {self.init!r})")
         if not _is_int(self.seed) or self.seed < 0:
-            raise ParameterError(f"--seed must be an integer >= 0 (got {self.seed!r})")
+            raise ParameterError(f"seed must be an integer >= 0 (got {self.seed!r})")
         if self.backend not in BACKENDS:
-            raise ParameterError(f"--backend must be one of {', '.join(BACKENDS)} (got {self.backend!r})")
+            raise ParameterError(f"backend must be one of {', '.join(BACKENDS)} (got {self.backend!r})")
 
     def fit(self, X, y) -> "_PrototypeReduction":
         self._check_params()
         X = check_X(X)
-        y = check_labels(y, X.shape[0])
+        y = check_labels(y, X.shape[0], estimator=type(self).__name__)
         classes, y_enc = np.unique(y, return_inverse=True)
         n_classes = len(classes)
         if n_classes < 2:
-            raise DataError(f"prototype reduction needs at least 2 classes (got {n_classes})")
+            raise DataError(f"prototype reduction needs at least 2 classes, got {n_classes} class")
         M = n_classes if self.n_prototypes is None else int(self.n_prototypes)
         if M < n_classes:
             raise ParameterError(
-                f"--prototypes {M} is fewer than the {n_classes} classes: every class "
+                f"n_prototypes {M} is fewer than the {n_classes} classes: every class "
                 "needs at least one prototype"
             )
         n_present = int(self.iterations) * X.shape[0] if self.iteration_unit == "pass" else int(self.iterations)
         if n_present > MAX_PRESENTATIONS:  # refused before the order is allocated
             raise ParameterError(
-                f"--iterations {self.iterations} ({self.iteration_unit}) over {X.shape[0]} samples is "
+                f"iterations {self.iterations} ({self.iteration_unit}) over {X.shape[0]} samples is "
                 f"{n_present:.3g} presentations; the limit is {MAX_PRESENTATIONS:.0e}"
             )
         # Private, contiguous copies: the caller's arrays are never written to.
@@ -314,12 +314,13 @@ class _PrototypeReduction(ClassifierMixin, BaseEstimator):
     def predict_prototype(self, X) -> np.ndarray:
         """Index of the winning prototype (what the firmware reports)."""
         self._check_fitted("prototypes_")
-        X = check_X(X, n_features=self.n_features_in_)
+        X = check_X(X, n_features=self.n_features_in_, estimator=type(self).__name__)
         return nearest_index(X, self.prototypes_)
 
     def predict(self, X) -> np.ndarray:
         """1-NN over the prototypes: squared Euclidean, ties to the lowest index."""
-        return self.prototype_labels_[self.predict_prototype(X)]
+        winner = self.predict_prototype(X)  # first: it says when the estimator is not fitted
+        return self.prototype_labels_[winner]
 
 
 class DSM(_PrototypeReduction):
@@ -375,11 +376,11 @@ class LVQ3(_PrototypeReduction):
         try:
             w, e = float(self.window), float(self.epsilon)
         except (TypeError, ValueError):
-            raise ParameterError("--window and --epsilon must be numbers") from None
+            raise ParameterError(f"window and epsilon must be numbers (got {self.window!r}, {self.epsilon!r})") from None
         if not 0.0 < w < 1.0:
-            raise ParameterError(f"--window must lie strictly between 0 and 1 (got {self.window!r})")
+            raise ParameterError(f"window must lie strictly between 0 and 1 (got {self.window!r})")
         if not 0.0 <= e <= 1.0:
-            raise ParameterError(f"--epsilon must lie between 0 and 1 (got {self.epsilon!r})")
+            raise ParameterError(f"epsilon must lie between 0 and 1 (got {self.epsilon!r})")
 
     @property
     def window_ratio(self) -> float:
