@@ -225,9 +225,10 @@ def _config(**kw):
     return cfg
 
 
-def _load(sources, fmt, gestures, progress):
+def _load(sources, fmt, gestures, progress, by_source: bool = False):
+    """The combined recording and the paths; with ``by_source`` also each frame's source index (--cv source)."""
     from .importers import demo_path, load_sources
-    from .recording import select_gestures
+    from .recording import concatenate, select_gestures
 
     names = parse_gesture_list(gestures) if gestures else None
     paths = list(sources) or [demo_path()]
@@ -235,12 +236,37 @@ def _load(sources, fmt, gestures, progress):
         progress(f"no SOURCES given: using the bundled demo recording {demo_path().name}")
     progress(f"reading {len(paths)} source(s)")
     # the selection goes to the importers: files and lines of other gestures are not validated
-    rec = load_sources(paths, None if fmt == "auto" else fmt, class_names=names, select=names, channels=8)
+    if by_source:  # one source at a time, to know where each frame came from
+        from .crossval import source_ids
+
+        parts = [load_sources([p], None if fmt == "auto" else fmt, class_names=names, select=names, channels=8)
+                 for p in paths]
+        rec = parts[0] if len(parts) == 1 else concatenate(parts)
+        ids = source_ids([r.n_frames for r in parts])
+    else:
+        rec = load_sources(paths, None if fmt == "auto" else fmt, class_names=names, select=names, channels=8)
     if names:
+        if by_source:  # the frames select_gestures keeps
+            ids = ids[np.isin(np.asarray(rec.gestures, dtype=object)[rec.labels], list(names))]
         rec = select_gestures(rec, names)
     progress(f"{rec.n_frames} frames, {rec.n_channels} channels at {rec.sample_rate:g} Hz, "
              f"gestures: {', '.join(rec.gestures)}")
-    return rec, paths
+    return (rec, paths, ids) if by_source else (rec, paths)
+
+
+def _features(sources, fmt, gestures, progress, config, cv: str):
+    """Load SOURCES and extract the training frames; for --cv source, with each frame's source."""
+    from .crossval import check_cv
+    from .importers import demo_path
+    from .pipeline import extract_features
+
+    paths = list(sources) or [demo_path()]
+    check_cv(cv, len(paths), [_source_name(p) for p in paths])
+    if cv == "source":
+        rec, paths, ids = _load(sources, fmt, gestures, progress, by_source=True)
+        return rec, paths, extract_features(rec, config, ids, tuple(_source_name(p) for p in paths))
+    rec, paths = _load(sources, fmt, gestures, progress)
+    return rec, paths, extract_features(rec, config)
 
 
 def _provenance(rec, paths) -> dict:
@@ -297,6 +323,14 @@ def _table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def cv_option(fn):
+    """--cv: what each cross-validation fold holds out."""
+    return click.option(
+        "--cv", "cv", type=click.Choice(["repetition", "source"]), default="repetition", show_default=True,
+        help="What each cross-validation fold holds out: one repetition (of every source), or one of the "
+             "SOURCES (leave one session out: train on the others; needs at least 2 SOURCES).")(fn)
+
+
 # -- commands ----------------------------------------------------------------
 class _Commands(click.Group):
     """The command group; a usage error is one ``myogen: error:`` line (exit 2) like every other user error."""
@@ -341,10 +375,11 @@ def main():
 @click.option("--no-cv", is_flag=True, help="Skip the cross-validation (faster; no accuracy printed).")
 @click.option("--quiet", "-q", is_flag=True, help="No progress messages.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as one JSON object instead of text.")
+@cv_option
 @data_options
 @model_options
 @user_errors
-def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gestures, **kw):
+def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, cv, fmt, gestures, **kw):
     """Fit a model on SOURCES and write it, with generated C and firmware, to --out.
 
     Prints the leave-one-repetition-out accuracy of the configured pipeline
@@ -352,19 +387,19 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     """
     from .importers import demo_path
     from .model_dir import fixed_summary, write_model_dir, written_lines
-    from .pipeline import REDUCTION_OF_METHOD, extract_features, fit_model
+    from .pipeline import REDUCTION_OF_METHOD, fit_model
 
     progress = Progress(quiet)
     config = _config(**kw)
     # claimed (and proved writable) before the long work; discarded on any failure
     with StagedDir(out_dir, force, "--out", [("the source", p) for p in (sources or [demo_path()])]) as staging:
-        rec, paths = _load(sources, fmt, gestures, progress)
-        feats = extract_features(rec, config)
+        rec, paths, feats = _features(sources, fmt, gestures, progress, config, "repetition" if no_cv else cv)
         config.check_deployable(len(feats.labels))  # before the CV, which may take a while
         progress(f"{len(feats.labels)} training frames after a {config.settle:g} s settle trim at "
                  f"{config.feature_rate:g} Hz")
         method = {v: k for k, v in REDUCTION_OF_METHOD.items()}[config.reduction]
-        cv, evaluation = _cross_validate(feats, config, method, no_cv, progress)
+        cv_kind = cv
+        cv, evaluation = _cross_validate(feats, config, method, no_cv, progress, cv_kind)
         progress("fitting the final model on all data")
         model = fit_model(feats, config, _provenance(rec, paths))
         if evaluation:
@@ -376,7 +411,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
         "gestures": list(model.gestures),
         "prototypes": int(len(model.prototypes)),
         "cross_validation": None if cv is None else {
-            "method": method, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
+            "method": method, "cv": cv_kind, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
             **{k: v for k, v in cv["methods"][method].items() if k not in ("folds", "confusion")},
         },
         "generated": str(out_dir / "generated"),
@@ -391,7 +426,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, fmt, gest
     if cv is not None:
         r = cv["methods"][method]
         skipped = f"; {len(cv['skipped_folds'])} skipped, see the warnings" if cv["skipped_folds"] else ""
-        click.echo(f"cross-validated ({cv['folds']} folds, leave one repetition out{skipped}), {method}:")
+        click.echo(f"cross-validated ({cv['folds']} folds, leave one {cv['cv']} out{skipped}), {method}:")
         fa = f"  false activations on rest {_pct(r['false_activation']).strip()}" if r.get("false_activation") is not None else ""
         click.echo(f"  accuracy {_pct(r['accuracy'])}  balanced {_pct(r['balanced_accuracy'])}{fa}  "
                    f"(no rest decision: {_pct(r['accuracy_no_gate'])})")
@@ -489,7 +524,8 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
         click.echo(line)
 
 
-def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[dict | None, dict]:
+def _cross_validate(feats, config, method: str, no_cv: bool, progress,
+                    cv: str = "repetition") -> tuple[dict | None, dict]:
     """train's CV step: (the evaluation, what model.json records); skipped with --no-cv.
 
     Its requirements are its own: when no fold can be scored the model is
@@ -501,13 +537,13 @@ def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[
     if no_cv:
         return None, {}
     try:
-        cv = evaluate(feats, config, (method,), progress=progress)
+        result = evaluate(feats, config, (method,), progress=progress, cv=cv)
     except NoUsableFold as exc:
         warnings.warn(f"{exc}; training on all data without cross-validation")
-        return None, {"method": method, "folds": 0, "skipped_folds": exc.skipped}
-    r = cv["methods"][method]
-    return cv, {
-        "method": method, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
+        return None, {"method": method, "cv": cv, "folds": 0, "skipped_folds": exc.skipped}
+    r = result["methods"][method]
+    return result, {
+        "method": method, "cv": cv, "folds": result["folds"], "skipped_folds": result["skipped_folds"],
         **{k: v for k, v in r.items() if k not in ("folds", "confusion")},
         "confusion": r["confusion"],
     }
@@ -538,10 +574,15 @@ def _cross_validate(feats, config, method: str, no_cv: bool, progress) -> tuple[
 @click.option("--test", "test_sources", multiple=True, type=click.Path(path_type=Path),
               help="Across sessions: a source to score the --train model on (repeatable; each is scored on its "
                    "own, then averaged). It must have the training data's gestures and sample rate.")
+@cv_option
 @user_errors
 def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weighting, k_sweep, train_sources,
-             test_sources, **kw):
+             test_sources, cv, **kw):
     """Leave-one-repetition-out cross-validation of several methods on SOURCES.
+
+    With --cv source, leave one source out instead: each fold trains on all
+    the other SOURCES and scores one (a session, a day), as cross-day studies
+    do.
 
     Reduction and the rest decision (--rule) are fitted on the training
     folds only. The accuracy is that of the whole configured pipeline, rest
@@ -561,7 +602,6 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     --gestures).
     """
     from .pipeline import evaluate as run_evaluation
-    from .pipeline import extract_features
 
     progress = Progress(quiet)
     config = _config(**kw)
@@ -569,6 +609,9 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     config.check()
     method_list = tuple(m.strip() for m in methods.split(",") if m.strip())
     if train_sources or test_sources:
+        if cv != "repetition":
+            raise ParameterError(f"--cv {cv} is for the cross-validation of SOURCES; --train/--test scores "
+                                 "every --test source as a whole")
         _check_across_usage(sources, train_sources, test_sources, k_sweep)
         return _evaluate_across(train_sources, test_sources, config, method_list, json_path, force, fmt,
                                 gestures, progress)
@@ -576,10 +619,9 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
         from .importers import demo_path
 
         json_out = _staged_file(json_path, force, "--json", [("the source", p) for p in (sources or [demo_path()])])
-    rec, paths = _load(sources, fmt, gestures, progress)
-    feats = extract_features(rec, config)
+    rec, paths, feats = _features(sources, fmt, gestures, progress, config, cv)
     t0 = time.monotonic()
-    result = run_evaluation(feats, config, method_list, progress=progress)
+    result = run_evaluation(feats, config, method_list, progress=progress, cv=cv)
     result["seconds"] = round(time.monotonic() - t0, 3)
     result["provenance"] = _provenance(rec, paths)
     result["myogen_version"] = __version__
@@ -588,7 +630,7 @@ def evaluate(sources, methods, json_path, force, quiet, fmt, gestures, k, weight
     if k_sweep:
         from .pipeline import k_sweep as run_sweep
 
-        sweep = run_sweep(feats, config, progress=progress)
+        sweep = run_sweep(feats, config, progress=progress, cv=cv)
         progress.close()
         result["k_sweep"] = sweep
         click.echo(f"\nk sweep (no rest gate), k = 1..{sweep['k'][-1]}:")

@@ -1,4 +1,4 @@
-"""Block-wise cross-validation: leave one repetition out.
+"""Block-wise cross-validation: leave one repetition out, or leave one source out.
 
 Samples within one repetition of a gesture are strongly correlated (the
 envelope changes slowly), so they are never split between training and
@@ -16,8 +16,41 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import DataError
+from .errors import DataError, ParameterError
 from .estimator import clone
+
+#: what a cross-validation fold holds out: one repetition (of every source), or one input source
+#: (a session, a day: what cross-day studies and LibEMG's leave-one-session-out need)
+CV_BLOCKS = ("repetition", "source")
+
+
+def check_cv(cv: str, n_sources: int | None = None, names=()) -> str:
+    """``cv`` if it is one of :data:`CV_BLOCKS` and (for ``source``) there are sources to hold out."""
+    if cv not in CV_BLOCKS:
+        raise ParameterError(f"--cv must be one of {', '.join(CV_BLOCKS)} (got {cv!r})")
+    if cv == "source" and n_sources is not None and n_sources < 2:
+        given = f": {', '.join(map(str, names))}" if names else ""
+        raise ParameterError(f"--cv source holds out one source per fold and needs at least 2 SOURCES "
+                             f"(got {n_sources}{given}); give several, or use --cv repetition")
+    return cv
+
+
+def source_ids(frame_counts) -> np.ndarray:
+    """Per frame, the index of the input source it came from (sources concatenated in order)."""
+    counts = np.asarray(frame_counts, dtype=np.int64)
+    return np.repeat(np.arange(counts.size, dtype=np.int64), counts)
+
+
+def source_folds(sources, n_sources: int) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """``[(source, train_idx, test_idx), ...]``, one fold per source 0 .. n_sources-1.
+
+    Like :func:`repetition_folds`, nothing is refused: a source with no frames
+    left has an empty test block; the caller decides which folds can be scored.
+    """
+    s = np.asarray(sources)
+    if s.ndim != 1:
+        raise DataError(f"sources must be 1-D, got shape {s.shape}")
+    return [(i, np.flatnonzero(s != i), np.flatnonzero(s == i)) for i in range(int(n_sources))]
 
 
 def _reps(repetitions) -> np.ndarray:

@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from .baselines import RFFRidgeClassifier, RidgeClassifier
-from .crossval import NoUsableFold, repetition_folds
+from .crossval import CV_BLOCKS, NoUsableFold, check_cv, repetition_folds, source_folds
 from .envelope import RAW_PER_Q31, LowpassDesign, envelope_fixed, envelope_float
 from .errors import DataError, ParameterError
 from .limits import (MAX_FALSE_ACTIVATION, MAX_FEATURE_RATE_HZ, MAX_K, MAX_PRESENTATIONS, MAX_PROTOTYPES,
@@ -202,6 +202,9 @@ class Features:
     extra: dict = field(default_factory=dict)
     #: gesture -> the repetitions it was recorded in, before the settle trim (to say why a fold is skipped)
     recorded: dict = field(default_factory=dict)
+    #: per frame, the index of its input source (for --cv source), and the sources' names; None: not known
+    sources: np.ndarray | None = None
+    source_names: tuple[str, ...] = ()
 
     @property
     def rest_index(self) -> int | None:
@@ -265,8 +268,12 @@ def check_prototype_shares(counts, gestures: tuple[str, ...], config: TrainingCo
     return None
 
 
-def extract_features(rec: Recording, config: TrainingConfig) -> Features:
+def extract_features(rec: Recording, config: TrainingConfig, source_ids=None, source_names=()) -> Features:
     """Envelope every frame, then keep settled frames at ``feature_rate``.
+
+    ``source_ids`` (per frame of ``rec``: the index of its input source, see
+    :func:`myogen.crossval.source_ids`) and ``source_names`` are kept for
+    leave-one-source-out cross-validation (``evaluate(..., cv="source")``).
 
     Checks what the model needs (every gesture keeps frames, the reduction's
     cost is within the limits) before the envelope is computed. How many
@@ -298,6 +305,8 @@ def extract_features(rec: Recording, config: TrainingConfig) -> Features:
         frames_total=rec.n_frames,
         recorded={g: tuple(np.unique(rec.repetitions[rec.labels == i]).tolist())
                   for i, g in enumerate(rec.gestures)},
+        sources=None if source_ids is None else np.asarray(source_ids, dtype=np.int64)[keep],
+        source_names=tuple(source_names),
     )
 
 
@@ -439,7 +448,8 @@ def _subset(feats: Features, index: np.ndarray) -> Features:
     """The frames ``index`` of ``feats`` (a training fold)."""
     return Features(envelope=feats.envelope[index], labels=feats.labels[index],
                     repetitions=feats.repetitions[index], gestures=feats.gestures, design=feats.design,
-                    frames_total=feats.frames_total)
+                    frames_total=feats.frames_total,
+                    sources=None if feats.sources is None else feats.sources[index], source_names=feats.source_names)
 
 
 def _unscorable(feats: Features, config: TrainingConfig, rep: int, tr, te, reduced: bool) -> str | None:
@@ -460,7 +470,8 @@ def _unscorable(feats: Features, config: TrainingConfig, rep: int, tr, te, reduc
     return f"in its training data, {short}" if short else None
 
 
-def plan_folds(feats: Features, config: TrainingConfig, reduced: bool = True) -> tuple[list, list[dict]]:
+def plan_folds(feats: Features, config: TrainingConfig, reduced: bool = True,
+               cv: str = "repetition") -> tuple[list, list[dict]]:
     """Leave-one-repetition-out folds that can be scored, and the skipped ones with why.
 
     One fold per repetition recorded (before the trim), in sorted order,
@@ -470,7 +481,13 @@ def plan_folds(feats: Features, config: TrainingConfig, reduced: bool = True) ->
     empty or its training block lacks a gesture the model needs (or, with a
     reduction, the frames its --prototypes share needs).
     Returns ``([(fold, repetition, train_idx, test_idx), ...], [{"fold", "repetition", "reason"}, ...])``.
+
+    ``cv="source"``: one fold per input source instead (``feats.sources``),
+    the second item of each fold and the ``"source"`` key of a skipped one
+    being the source's name.
     """
+    if check_cv(cv) == "source":
+        return _plan_source_folds(feats, config, reduced)
     recorded = sorted({r for reps in feats.recorded.values() for r in reps})
     usable, skipped = [], []
     for number, (rep, tr, te) in enumerate(repetition_folds(feats.repetitions, recorded or None), start=1):
@@ -482,19 +499,47 @@ def plan_folds(feats: Features, config: TrainingConfig, reduced: bool = True) ->
     return usable, skipped
 
 
-def usable_folds(feats: Features, config: TrainingConfig, reduced: bool = True) -> tuple[list, list[dict]]:
+def _plan_source_folds(feats: Features, config: TrainingConfig, reduced: bool) -> tuple[list, list[dict]]:
+    """:func:`plan_folds` for leave-one-source-out: one fold per input source, in the order given."""
+    if feats.sources is None:
+        raise ParameterError("--cv source: the frames' input sources are not known (extract_features was not "
+                             "given source_ids)")
+    names = feats.source_names or tuple(str(i) for i in range(int(feats.sources.max()) + 1))
+    check_cv("source", len(names), names)
+    usable, skipped = [], []
+    for number, (i, tr, te) in enumerate(source_folds(feats.sources, len(names)), start=1):
+        why = None
+        if te.size == 0:
+            why = f"no frames of source {names[i]} left after the {config.settle:g} s settle trim"
+        else:
+            counts = np.bincount(feats.labels[tr], minlength=len(feats.gestures))
+            missing = [g for g, c in zip(feats.gestures, counts) if not c]
+            if missing:
+                why = f"the other sources have no {missing[0]!r} frames to train on"
+            elif reduced:
+                short = check_prototype_shares(counts, feats.gestures, config)
+                why = f"in its training data, {short}" if short else None
+        if why:
+            skipped.append({"fold": number, "source": names[i], "reason": why})
+        else:
+            usable.append((number, names[i], tr, te))
+    return usable, skipped
+
+
+def usable_folds(feats: Features, config: TrainingConfig, reduced: bool = True,
+                 cv: str = "repetition") -> tuple[list, list[dict]]:
     """:func:`plan_folds` with a warning per skipped fold; :class:`NoUsableFold` if none is left."""
-    usable, skipped = plan_folds(feats, config, reduced)
+    usable, skipped = plan_folds(feats, config, reduced, cv)
     for s in skipped:
-        warnings.warn(f"fold {s['fold']} (repetition {s['repetition']}) skipped: {s['reason']}", stacklevel=3)
+        warnings.warn(f"fold {s['fold']} ({cv} {s[cv]}) skipped: {s['reason']}", stacklevel=3)
     if not usable:
         if skipped:
             first = skipped[0]
             more = f" (and {len(skipped) - 1} more, see the warnings)" if len(skipped) > 1 else ""
-            why = f"fold {first['fold']} (repetition {first['repetition']}): {first['reason']}{more}"
+            why = f"fold {first['fold']} ({cv} {first[cv]}): {first['reason']}{more}"
         else:
             why = "there are no training frames"
-        exc = NoUsableFold(f"no leave-one-repetition-out fold can be scored: {why}")
+        exc = NoUsableFold(f"no leave-one-{cv}-out fold can be scored: {why}")
         exc.skipped = skipped
         raise exc
     return [(tr, te) for _, _, tr, te in usable], skipped
@@ -506,8 +551,14 @@ def evaluate(
     methods: tuple[str, ...] = METHODS,
     progress: Callable[[str], None] | None = None,
     with_fixed: bool = True,
+    cv: str = "repetition",
 ) -> dict:
     """Leave-one-repetition-out CV of each method, reduction on training folds only.
+
+    ``cv="source"``: leave one input source out instead (``feats.sources``;
+    at least 2 sources): each fold trains on the other sources and tests on
+    all of one; the folds record the ``source`` instead of the ``repetition``.
+    The learned rest decision's inner cross-validation stays by repetition.
 
     For each method: mean accuracy and balanced accuracy over folds of the
     whole configured pipeline (rest decision included), the same without
@@ -541,7 +592,7 @@ def evaluate(
     reductions = {REDUCTION_OF_METHOD[m] for m in methods if m in REDUCTION_OF_METHOD} - {"none"}
     for kind in sorted(reductions):
         config.check_cost(len(feats.labels), len(feats.gestures), kind)
-    folds, skipped = usable_folds(feats, config, reduced=bool(reductions))
+    folds, skipped = usable_folds(feats, config, reduced=bool(reductions), cv=cv)
     if "knn" in methods and config.k > min(len(tr) for tr, _ in folds):
         raise ParameterError(f"--k {config.k} is more than the {min(len(tr) for tr, _ in folds)} frames of the "
                              "smallest training fold")
@@ -580,7 +631,10 @@ def evaluate(
                 raw = _baseline_predict(method, x_all[tr], feats.labels[tr], x_all[te], config, rest)
             gated = deployed_decision(raw, mag_all[te], gate)
             confusion += confusion_matrix(y, gated, n_classes)
-            fold = {"repetition": int(feats.repetitions[te][0]), "test_frames": int(len(te))}
+            fold = {"repetition": int(feats.repetitions[te][0])} if cv == "repetition" else \
+                {"source": (feats.source_names or tuple(map(str, range(int(feats.sources.max()) + 1))))[
+                    int(feats.sources[te][0])]}
+            fold["test_frames"] = int(len(te))
             fold.update(_scores(y, gated, rest))
             ungated = _scores(y, raw, rest)
             fold["accuracy_no_gate"] = ungated["accuracy"]
@@ -599,7 +653,7 @@ def evaluate(
             per_fold.append(fold)
         # a figure a fold cannot have (false activations in a fold without rest frames) is averaged over the
         # others, and is None when no fold has it
-        keys = dict.fromkeys(key for f in per_fold for key in f if key not in ("repetition", "test_frames", "thresholds"))
+        keys = dict.fromkeys(key for f in per_fold for key in f if key not in ("repetition", "source", "test_frames", "thresholds"))
         values = {key: [f[key] for f in per_fold if f.get(key) is not None] for key in keys}
         summary = {key: float(np.mean(v)) if v else None for key, v in values.items()}
         if "fixed_disagreement" in summary:
@@ -610,6 +664,7 @@ def evaluate(
     return {
         "methods": results,
         "gestures": list(feats.gestures),
+        "cv": cv,
         "folds": len(folds),
         "skipped_folds": skipped,
         "frames": int(len(feats.labels)),
@@ -623,6 +678,7 @@ def k_sweep(
     metrics: tuple[str, ...] | None = None,
     weightings: tuple[str, ...] = WEIGHTINGS,
     progress: Callable[[str], None] | None = None,
+    cv: str = "repetition",
 ) -> dict:
     """Accuracy of kNN (no gate) against every k, per metric and weighting.
 
@@ -633,9 +689,9 @@ def k_sweep(
     """
     config.check()
     metrics = metrics or (config.metric,)
-    folds = [(tr, te) for _, _, tr, te in plan_folds(feats, config, reduced=False)[0]]  # evaluate warned
+    folds = [(tr, te) for _, _, tr, te in plan_folds(feats, config, reduced=False, cv=cv)[0]]  # evaluate warned
     if not folds:
-        usable_folds(feats, config, reduced=False)  # raises, saying why
+        usable_folds(feats, config, reduced=False, cv=cv)  # raises, saying why
     x_all = normalize(feats.envelope, config.normalize)
     n_max = min(len(tr) for tr, _ in folds)
     ks = np.arange(1, n_max + 1)
