@@ -23,7 +23,8 @@ Input (``input``):
 The learned rules (``rule`` other than ``"gain"``) fit their thresholds by an
 inner cross-validation over repetitions: pass them as ``fit(X, y,
 repetitions=...)`` (a grid search slices them per split like ``X``).
-Without them every frame counts as one repetition.
+Without them all frames are one repetition and the thresholds are fitted in
+sample (optimistic).
 
 No scikit-learn import: it only follows the protocol (see docs/scikit-learn.md).
 """
@@ -153,7 +154,7 @@ class MyocontrolPipeline(ClassifierMixin, BaseEstimator):
         # myogen's pipeline knows rest by its name; the other classes get neutral ones
         gestures = tuple("rest" if i == rest else f"class{i}" for i in range(classes.size))
         if repetitions is None:
-            reps = np.arange(env.shape[0], dtype=np.int64)
+            reps = np.zeros(env.shape[0], dtype=np.int64)  # one repetition: the rule is fitted in sample
         else:
             reps = np.asarray(repetitions)
             if reps.shape != (env.shape[0],) or reps.dtype.kind not in "iu":
