@@ -180,3 +180,17 @@ def test_grid_search_over_the_learned_rule(myocontrol_data):
     fitted = search.best_estimator_
     assert fitted.thresholds_[list(fitted.classes_).index("rest")] == 0.0
     assert np.all(fitted.thresholds_ >= 0)
+
+
+def test_pipeline_from_raw_frames_is_the_envelope_pipeline():
+    rec = make_recording(seed=4, repetitions=2, seconds=2.0)
+    names = np.array(rec.gestures)[rec.labels]
+    env = compute_envelope(rec, LowpassDesign(sample_rate=rec.sample_rate))  # one segment: one stretch
+    raw = MyocontrolPipeline(input="raw", sample_rate=rec.sample_rate, iterations=5).fit(rec.emg, names)
+    from_env = MyocontrolPipeline(iterations=5).fit(env, names)
+    np.testing.assert_array_equal(raw.prototypes_, from_env.prototypes_)
+    np.testing.assert_array_equal(raw.predict(rec.emg), from_env.predict(env))
+    with pytest.raises(DataError, match="int16"):
+        raw.predict(rec.emg + 0.5)
+    with pytest.raises(ParameterError, match="input must be one of envelope, raw"):
+        MyocontrolPipeline(input="emg").fit(env, names)
