@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from .baselines import RFFRidgeClassifier, RidgeClassifier
-from .crossval import CV_BLOCKS, NoUsableFold, check_cv, repetition_folds, source_folds
+from .crossval import NoUsableFold, check_cv, repetition_folds, source_folds
 from .envelope import RAW_PER_Q31, LowpassDesign, envelope_fixed, envelope_float
 from .errors import DataError, ParameterError
 from .limits import (MAX_FALSE_ACTIVATION, MAX_FEATURE_RATE_HZ, MAX_K, MAX_PRESENTATIONS, MAX_PROTOTYPES,
