@@ -37,3 +37,18 @@ def shared_datasets() -> Path:
             "(set MYOGEN_SHARED_DATASETS to the folder holding myo-readings-subset/ etc.)"
         )
     return location
+
+
+#: scikit-learn checks that do not apply to myogen, deselected (pytest reports the count) rather than
+#: skipped: myogen's estimators take numpy arrays, with no array-API dispatch, and scikit-learn runs this
+#: check only with SCIPY_ARRAY_API set and array-api-compat installed (docs/scikit-learn.md).
+NOT_APPLICABLE_SKLEARN_CHECKS = ("check_array_api_input",)
+
+
+def pytest_collection_modifyitems(config, items):
+    keep, drop = [], []
+    for item in items:
+        (drop if any(c in item.nodeid for c in NOT_APPLICABLE_SKLEARN_CHECKS) else keep).append(item)
+    if drop:
+        config.hook.pytest_deselected(items=drop)
+        items[:] = keep
