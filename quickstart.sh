@@ -7,7 +7,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 
-APT_PACKAGES=(gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm cmake ninja-build make gcc libc6-dev
+APT_PACKAGES=(gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm cmake ninja-build make gcc g++ clang libc6-dev
               python3 python3-venv python3-dev)
 if command -v apt-get >/dev/null 2>&1; then
     SUDO=""

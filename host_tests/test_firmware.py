@@ -379,7 +379,7 @@ def _with_sample_rate(gen: Path, value: str | None) -> None:
     text, n = re.subn(r"#define MYOGEN_SAMPLE_RATE_HZ [^\n]*\n", lambda _: line, header.read_text(), count=1)
     assert n == 1
     if value is None:  # and its _Static_assert, as in a header from before the rate was recorded
-        text = re.sub(r"_Static_assert\(MYOGEN_SAMPLE_RATE_HZ[^\n]*\n", "", text)
+        text = re.sub(r"MYOGEN_STATIC_ASSERT\(MYOGEN_SAMPLE_RATE_HZ[^\n]*\n", "", text)
     header.write_text(text)
 
 

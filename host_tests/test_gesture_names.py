@@ -213,7 +213,7 @@ def test_templates_render_text_only_through_the_filters():
         loop_vars = re.findall(r"\{%-?\s*for\s+(\w+)\s+in\s+" + fields, text)  # {% for g in m.gestures %}
         text_fields = re.compile(r"\b(?:" + "|".join([fields, *loop_vars]) + r")\b")
         for expr in re.findall(r"\{\{(.*?)\}\}", text, flags=re.S):
-            if text_fields.search(expr) and not re.search(r"\|\s*(c_string|c_comment)\s*$", expr.strip()):
+            if text_fields.search(expr) and not re.search(r"\|\s*(c_string|c_comment|c_enumerator\([\w.]+\))\s*$", expr.strip()):
                 unfiltered.append(f"{template.name}: {{{{{expr}}}}}")
     assert not unfiltered, unfiltered
 

@@ -106,8 +106,8 @@ def test_generation_is_deterministic_and_round_trips():
     fixed = quantize(model)
     assert render(quantize(_hand_built())) == render(fixed)
     assert FixedModel.from_dict(json.loads(fixed.to_json())) == fixed
-    header = render(fixed)["myogen_model.h"]
-    assert "myogen_accept_sum[MYOGEN_GESTURES]" in header and f"INT64_C({fixed.accept_sum[2]})" in header
+    tables = render(fixed)["myogen.c"]
+    assert "myogen_accept_sum[MYOGEN_GESTURES]" in tables and f"INT64_C({fixed.accept_sum[2]})" in tables
 
 
 def test_the_papers_fixed_model_json_has_no_table_field():

@@ -1,9 +1,12 @@
 """Code generation: a :class:`~myogen.quantize.FixedModel` → C via Jinja2.
 
-The generated directory holds ``myogen_model.h`` (tables), ``myogen.h``
-(interface) and ``myogen.c`` (predictor), plus ``fixed_model.json`` (the
-integer model, for the record). Output is deterministic: the same model
-gives byte-identical files.
+The generated directory holds ``myogen.h`` (the public interface: types,
+functions, gesture enum and names), ``myogen_model.h`` (the model's
+constants, included by ``myogen.h``), ``myogen.c`` (the predictor and the
+model's tables, from ``myogen_tables.c.j2``), plus ``fixed_model.json`` (the
+integer model, for the record). Both headers compile as C99, C11 and C++;
+only ``myogen.c`` holds C-only constructs (designated initialisers). Output
+is deterministic: the same model gives byte-identical files.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from pathlib import Path
 
 import jinja2
 
+from .gestures import name_problem
 from .outputs import StagedDir
 from .quantize import FixedModel
 from .resources import data_dir
@@ -52,6 +56,14 @@ def c_string(text: str) -> str:
     return '"' + "".join(out) + '"'
 
 
+def c_enumerator(name: str, index: int) -> str:
+    """The suffix of gesture ``index``'s ``MYOGEN_GESTURE_`` enumerator: the name in
+    upper case (the name rule makes it a C identifier, and one case makes it
+    unique), or the index for a name that bypassed the rule (a FixedModel built
+    in code): never text that is not an identifier."""
+    return str(name).upper() if name_problem(name) is None else str(int(index))
+
+
 def c_comment(text: str) -> str:
     """``text`` made safe inside ``/* ... */``: one line of printable ASCII with
     no comment delimiter, no trigraph and no backslash (which could splice lines)."""
@@ -75,9 +87,10 @@ def _environment() -> jinja2.Environment:
         autoescape=False,
     )
     env.globals["c_int32"] = _c_int32
-    # every name or other model-file text reaches the C only through these two
+    # every name or other model-file text reaches the C only through these three
     env.filters["c_string"] = c_string
     env.filters["c_comment"] = c_comment
+    env.filters["c_enumerator"] = c_enumerator
     return env
 
 
