@@ -223,11 +223,11 @@ def test_verify_reports_a_mismatch(tmp_path, demo_model):
     out, _ = demo_model
     bad = tmp_path / "bad"
     shutil.copytree(out, bad)
-    header = bad / "generated" / "myogen_model.h"
-    text = header.read_text()
+    tables = bad / "generated" / "myogen.c"  # the prototype table is in the .c file
+    text = tables.read_text()
     start = text.index("[0] = { ") + len("[0] = { ")
     end = text.index(",", start)
-    header.write_text(text[:start] + str(int(text[start:end]) + 3000) + text[end:])
+    tables.write_text(text[:start] + str(int(text[start:end]) + 3000) + text[end:])
     result = run("verify", bad, demo_path(), "--no-qemu")
     assert result.exit_code == 1, result.output
     assert "mismatches" in result.output and " 0 mismatches" not in result.output

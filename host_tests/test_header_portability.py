@@ -5,7 +5,8 @@ C99 with -Wpedantic, as C11 and as C++ (g++, clang++, arm-none-eabi-g++);
 myogen.c as C99/C11 with gcc, clang and arm-none-eabi-gcc, and with clang
 for the Cortex-M4 at every optimisation level, where it takes the
 DSP-intrinsic C path instead of GCC's hand-scheduled assembly. A host build
-with clang is bit-exact with the Python reference on the demo stream.
+with clang is bit-exact with the Python reference on the demo stream, and
+so is the QEMU image whose predictor clang compiled for the Cortex-M4.
 A tool that is not installed skips its test, naming the tool.
 """
 
@@ -22,12 +23,14 @@ import pytest
 from click.testing import CliRunner
 
 from myogen.cli import main
-from myogen.codegen import write_generated
+from myogen.codegen import c_string, write_generated
+from myogen.firmware import BUILD_TOOLS, QEMU_TOOLS, build_firmware, missing_tools
 from myogen.importers import demo_path, load
 from myogen.native import build_host_runner, run_host_runner
+from myogen.qemu import run_qemu
 from myogen.quantize import FixedModel, quantize
 from myogen.reference import predict_stream
-from synthetic import make_model
+from synthetic import make_model, make_stream
 
 WARNINGS = ["-Wall", "-Wextra", "-Wconversion", "-Werror"]
 M4 = ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"]
@@ -221,3 +224,41 @@ def test_a_failed_static_check_stops_every_compiler(demo, tmp_path, cc, std, ped
     # and nothing else in the header is what the compiler objects to
     errors = re.findall(r"^(?:\./)?(\S+?):\d+:\d+: error", proc.stderr, flags=re.M)
     assert errors and set(errors) == {"myogen_model.h"}, proc.stderr
+
+
+# -- bit-exact on the Cortex-M4 with clang ---------------------------------
+
+def clang_compiled(generated: Path, opt: str, out: Path) -> Path:
+    """A copy of ``generated`` whose myogen.c is what clang made of it for the
+    Cortex-M4, as top-level assembly: the firmware's GCC build links it as it is."""
+    out.mkdir()
+    for name in ("myogen.h", "myogen_model.h", "fixed_model.json"):
+        shutil.copy(generated / name, out / name)
+    proc = compile_ok(["clang", "--target=arm-none-eabi", *M4, "-isystem", str(NEWLIB_INCLUDE), "-std=c99",
+                       *WARNINGS, opt, "-ffunction-sections", "-fdata-sections", "-fno-addrsig", "-S",
+                       str(generated / "myogen.c"), "-o", "-"], out)
+    # GCC's own build attributes and file directives stay GCC's
+    skip = (".file", ".ident", ".eabi_attribute", ".cpu", ".fpu")
+    lines = [ln for ln in proc.stdout.splitlines() if not ln.lstrip().startswith(skip)]
+    assert not any(ASM_FILTER.search(ln) for ln in lines)
+    body = "\n".join("    " + c_string(ln + "\n") for ln in lines)
+    (out / "myogen.c").write_text(f'#include "myogen.h"\n/* myogen.c compiled by clang {opt} */\n__asm__(\n{body}\n);\n')
+    return out
+
+
+_missing_qemu = missing_tools(BUILD_TOOLS) + missing_tools(QEMU_TOOLS) + missing_tools(["clang"])
+
+
+@pytest.mark.skipif(bool(_missing_qemu), reason="missing on PATH: " + ", ".join(_missing_qemu))
+@pytest.mark.skipif(not (NEWLIB_INCLUDE / "string.h").is_file(),
+                    reason=f"no newlib headers in {NEWLIB_INCLUDE} (Debian package libnewlib-arm-none-eabi)")
+@pytest.mark.parametrize("opt", ["-O1", "-O2", "-Oz"])
+def test_the_clang_compiled_predictor_is_bit_exact_on_qemu(generated, tmp_path, opt):
+    fixed = fixed_of(generated)
+    if generated.name == "generated":  # the demo model: its own recording
+        frames = load(demo_path()).emg.astype(np.int8)
+    else:
+        frames = make_stream(seed=9, n=20000, channels=fixed.channels)
+    image = build_firmware(clang_compiled(generated, opt, tmp_path / "g"), tmp_path / "fw", "qemu")
+    got = run_qemu(image["elf"], frames)
+    assert np.array_equal(got, predict_stream(fixed, frames))
