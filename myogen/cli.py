@@ -364,6 +364,9 @@ def main():
       myogen train SESSION_DIR --out model/      fit, cross-validate, generate C, build firmware
       myogen evaluate SESSION_DIR --json r.json  compare kNN, DSM, LVQ3, RR, RR-RFF
       myogen verify model/ SESSION_DIR           reference vs native C vs QEMU, bit for bit
+      myogen recalibrate model/ NEW_SESSION --out model2/
+                                                 after the band is put on again
+      myogen evaluate --train S1 --test S2       across sessions
     """
 
 
