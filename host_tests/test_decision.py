@@ -11,7 +11,6 @@ from myogen.decision import (DecisionConfig, DecisionModel, choose_gain, decisio
                              per_gesture_thresholds, refine_prototypes, rest_band_prototypes)
 from myogen.errors import ParameterError
 from myogen.pipeline import TrainingConfig
-from myogen.proportional import magnitude
 from myogen.reduction import dsm_python, presentation_order
 
 from synthetic_sessions import make_recording

@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
-import os
 import re
 import sys
 import tempfile
@@ -390,7 +389,7 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, cv, fmt, 
     (float and fixed-point) and a summary of what was written.
     """
     from .importers import demo_path
-    from .model_dir import fixed_summary, write_model_dir, written_lines
+    from .model_dir import summary, write_model_dir, written_lines
     from .pipeline import REDUCTION_OF_METHOD, fit_model
 
     progress = Progress(quiet)
@@ -410,20 +409,13 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, cv, fmt, 
             model = dataclasses.replace(model, evaluation=evaluation)
         fixed, firmware = write_model_dir(staging, model, not no_firmware, progress)
     progress.close()
-    summary = {
-        "model": str(out_dir / "model.json"),
-        "gestures": list(model.gestures),
-        "prototypes": int(len(model.prototypes)),
-        "cross_validation": None if cv is None else {
-            "method": method, "cv": cv_kind, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
-            **{k: v for k, v in cv["methods"][method].items() if k not in ("folds", "confusion")},
-        },
-        "generated": str(out_dir / "generated"),
-        "fixed_point": fixed_summary(fixed),
-        "firmware": firmware,
+    cross_validation = None if cv is None else {
+        "method": method, "cv": cv_kind, "folds": cv["folds"], "skipped_folds": cv["skipped_folds"],
+        **{k: v for k, v in cv["methods"][method].items() if k not in ("folds", "confusion")},
     }
     if as_json:
-        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+        click.echo(json.dumps(summary(out_dir, model, fixed, firmware, cross_validation=cross_validation),
+                              indent=1, sort_keys=True))
         return
     click.echo(f"model: {out_dir / 'model.json'} ({len(model.gestures)} gestures, "
                f"{len(model.prototypes)} prototypes, {model.metric}, normalise {model.normalization})")
@@ -481,7 +473,7 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
     """
     from .importers import load_sources
     from .model import load_model
-    from .model_dir import fixed_summary, write_model_dir, written_lines
+    from .model_dir import summary, write_model_dir, written_lines
     from .recalibrate import (RecalibrationConfig, check_compatible, check_repetition_count,
                               first_repetitions, match_gestures, recalibrate as run_recalibration)
 
@@ -504,18 +496,9 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
             progress(note)
         fixed, firmware = write_model_dir(staging, model, not no_firmware, progress)
     progress.close()
-    summary = {
-        "model": str(out_dir / "model.json"),
-        "recalibrated_from": str(model_dir),
-        "gestures": list(model.gestures),
-        "prototypes": int(len(model.prototypes)),
-        "recalibration": report.to_dict(),
-        "generated": str(out_dir / "generated"),
-        "fixed_point": fixed_summary(fixed),
-        "firmware": firmware,
-    }
     if as_json:
-        click.echo(json.dumps(summary, indent=1, sort_keys=True))
+        click.echo(json.dumps(summary(out_dir, model, fixed, firmware, recalibrated_from=str(model_dir),
+                                      recalibration=report.to_dict()), indent=1, sort_keys=True))
         return
     shift = (f"channel shift {report.channel_shift}" if report.shift_decided
              else "channel shift 0 (not decided)" if config.align else "channel shift 0 (--no-align)")

@@ -77,6 +77,19 @@ def written_lines(out_dir: Path, fixed: FixedModel, firmware: dict) -> list[str]
     return lines
 
 
+def summary(out_dir: Path, model: Model, fixed: FixedModel, firmware: dict, **extra) -> dict:
+    """What `train --json` and `recalibrate --json` print: the written model directory, plus ``extra``."""
+    return {
+        "model": str(out_dir / "model.json"),
+        "gestures": list(model.gestures),
+        "prototypes": int(len(model.prototypes)),
+        **extra,
+        "generated": str(out_dir / "generated"),
+        "fixed_point": fixed_summary(fixed),
+        "firmware": firmware,
+    }
+
+
 def fixed_summary(fixed: FixedModel) -> dict:
     """The integer model's headline, for --json summaries."""
     return {"feature_shift": fixed.feature_shift, "accumulator_bits": fixed.accumulator_bits,
