@@ -10,12 +10,10 @@ input, and an existing output is replaced only with --force.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import re
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -24,9 +22,10 @@ import click
 import numpy as np
 
 from . import __version__
+from .api import file_name as _file_name, load_recording as _load, provenance as _provenance  # noqa: F401 (tests)
+from .api import source_name as _source_name, stream as _stream, training_features as _features
 from .errors import MyogenError, ParameterError
 from .firmware import OPT_LEVELS
-from .gestures import parse_gesture_list
 from .limits import (MAX_FALSE_ACTIVATION, MAX_FEATURE_RATE_HZ, MAX_FRAMES, MAX_K, MAX_LINE_BYTES, MAX_PRESENTATIONS, MAX_PROTOTYPES,
                      MAX_REDUCTION_WORK, MAX_SAMPLE_RATE_HZ, MAX_SEED, MAX_SETTLE_S, MAX_TEXT_BYTES, MIN_FEATURE_RATE_HZ,
                      MAX_REST_PROTOTYPES, MIN_LEARNING_RATE, MIN_SAMPLE_RATE_HZ)
@@ -224,83 +223,6 @@ def _config(**kw):
     return cfg
 
 
-def _load(sources, fmt, gestures, progress, by_source: bool = False):
-    """The combined recording and the paths; with ``by_source`` also each frame's source index (--cv source)."""
-    from .importers import demo_path, load_sources, warn_if_no_rest
-    from .recording import concatenate, select_gestures
-
-    names = parse_gesture_list(gestures) if gestures else None
-    paths = list(sources) or [demo_path()]
-    if not sources:
-        progress(f"no SOURCES given: using the bundled demo recording {demo_path().name}")
-    progress(f"reading {len(paths)} source(s)")
-    # the selection goes to the importers: files and lines of other gestures are not validated
-    if by_source:  # one source at a time, to know where each frame came from
-        from .crossval import source_ids
-
-        parts = [load_sources([p], None if fmt == "auto" else fmt, class_names=names, select=names, channels=8)
-                 for p in paths]
-        rec = parts[0] if len(parts) == 1 else concatenate(parts)
-        ids = source_ids([r.n_frames for r in parts])
-    else:
-        rec = load_sources(paths, None if fmt == "auto" else fmt, class_names=names, select=names, channels=8)
-    if names:
-        if by_source:  # the frames select_gestures keeps
-            ids = ids[np.isin(np.asarray(rec.gestures, dtype=object)[rec.labels], list(names))]
-        rec = select_gestures(rec, names)
-    warn_if_no_rest(rec)
-    progress(f"{rec.n_frames} frames, {rec.n_channels} channels at {rec.sample_rate:g} Hz, "
-             f"gestures: {', '.join(rec.gestures)}")
-    return (rec, paths, ids) if by_source else (rec, paths)
-
-
-def _features(sources, fmt, gestures, progress, config, cv: str):
-    """Load SOURCES and extract the training frames; for --cv source, with each frame's source."""
-    from .crossval import check_cv
-    from .importers import demo_path
-    from .pipeline import extract_features
-
-    paths = list(sources) or [demo_path()]
-    check_cv(cv, len(paths), [_source_name(p) for p in paths])
-    if cv == "source":
-        rec, paths, ids = _load(sources, fmt, gestures, progress, by_source=True)
-        return rec, paths, extract_features(rec, config, ids, tuple(_source_name(p) for p in paths))
-    rec, paths = _load(sources, fmt, gestures, progress)
-    return rec, paths, extract_features(rec, config)
-
-
-def _provenance(rec, paths) -> dict:
-    return {
-        "sources": [_source_name(p) for p in paths],
-        "files": [_file_name(f, paths) for f in rec.sources],
-        "frames": rec.n_frames,
-        "sample_rate": rec.sample_rate,
-        "frames_per_gesture": rec.counts(),
-    }
-
-
-def _source_name(path) -> str:
-    """A source as model.json records it: its own name, never the folders above it (they can name a patient)."""
-    return Path(path).resolve().name or str(path)
-
-
-def _file_name(name: str, paths) -> str:
-    """A file of a source, relative to the source (``session/3.txt``); importers' notes pass unchanged."""
-    file = Path(name)
-    try:
-        is_path = file.is_absolute() or file.exists()
-    except (OSError, ValueError):  # too long or a NUL: not a file name
-        is_path = False
-    if not is_path:
-        return name  # a note, e.g. where a .npz recording was cut from
-    resolved = file.resolve()
-    for p in paths:
-        root = Path(p).resolve()
-        if resolved == root or root in resolved.parents:
-            return "/".join((root.name, *resolved.relative_to(root).parts))
-    return file.name if file.is_absolute() else name
-
-
 def _staged_file(path: Path, force: bool, option: str, inputs) -> StagedFile:
     """Check and stage a file output before the work; discarded when the command ends without writing it."""
     staged = StagedFile(path, force, option, inputs)
@@ -388,25 +310,16 @@ def train(sources, out_dir, force, no_firmware, no_cv, quiet, as_json, cv, fmt, 
     Prints the leave-one-repetition-out accuracy of the configured pipeline
     (float and fixed-point) and a summary of what was written.
     """
+    from .api import fit
     from .importers import demo_path
     from .model_dir import summary, write_model_dir, written_lines
-    from .pipeline import REDUCTION_OF_METHOD, fit_model
 
     progress = Progress(quiet)
     config = _config(**kw)
+    cv_kind = cv
     # claimed (and proved writable) before the long work; discarded on any failure
     with StagedDir(out_dir, force, "--out", [("the source", p) for p in (sources or [demo_path()])]) as staging:
-        rec, paths, feats = _features(sources, fmt, gestures, progress, config, "repetition" if no_cv else cv)
-        config.check_deployable(len(feats.labels))  # before the CV, which may take a while
-        progress(f"{len(feats.labels)} training frames after a {config.settle:g} s settle trim at "
-                 f"{config.feature_rate:g} Hz")
-        method = {v: k for k, v in REDUCTION_OF_METHOD.items()}[config.reduction]
-        cv_kind = cv
-        cv, evaluation = _cross_validate(feats, config, method, no_cv, progress, cv_kind)
-        progress("fitting the final model on all data")
-        model = fit_model(feats, config, _provenance(rec, paths))
-        if evaluation:
-            model = dataclasses.replace(model, evaluation=evaluation)
+        model, cv, method = fit(sources, config, fmt, gestures, cv_kind, no_cv, progress)
         fixed, firmware = write_model_dir(staging, model, not no_firmware, progress)
     progress.close()
     cross_validation = None if cv is None else {
@@ -511,31 +424,6 @@ def recalibrate(model_dir, sources, out_dir, force, fmt, repetitions, no_align, 
                f"{report.iterations} DSM passes{kept}")
     for line in written_lines(out_dir, fixed, firmware):
         click.echo(line)
-
-
-def _cross_validate(feats, config, method: str, no_cv: bool, progress,
-                    cv: str = "repetition") -> tuple[dict | None, dict]:
-    """train's CV step: (the evaluation, what model.json records); skipped with --no-cv.
-
-    Its requirements are its own: when no fold can be scored the model is
-    trained without CV (a warning says why), never refused for it.
-    """
-    from .crossval import NoUsableFold
-    from .pipeline import evaluate
-
-    if no_cv:
-        return None, {}
-    try:
-        result = evaluate(feats, config, (method,), progress=progress, cv=cv)
-    except NoUsableFold as exc:
-        warnings.warn(f"{exc}; training on all data without cross-validation")
-        return None, {"method": method, "cv": cv, "folds": 0, "skipped_folds": exc.skipped}
-    r = result["methods"][method]
-    return result, {
-        "method": method, "cv": cv, "folds": result["folds"], "skipped_folds": result["skipped_folds"],
-        **{k: v for k, v in r.items() if k not in ("folds", "confusion")},
-        "confusion": r["confusion"],
-    }
 
 
 @main.command(epilog=DATA_HELP)
@@ -720,18 +608,6 @@ def _fixed_model_for(model_dir: Path):
     return checked_fixed_model(model_dir)
 
 
-def _stream(source: Path, fmt: str, channels: int):
-    """The frames of SOURCE as one stream, refused (naming the file) unless it has the model's channel count.
-
-    Labels are not used, so a file without them (a LibEMG stream) is read too.
-    """
-    from .importers import load_sources
-
-    rec = load_sources([source], None if fmt == "auto" else fmt, channels=channels, labelled=False)
-    rec.require_int8_range(str(source))
-    return rec, rec.emg.astype(np.int8)
-
-
 STDOUT = "-"  # --csv -: the CSV on stdout, everything else on stderr
 
 
@@ -791,14 +667,13 @@ def predict(model_dir, source, csv_path, fmt, force, quiet):
 @user_errors
 def generate(model_dir, out_dir, force, accumulator):
     """Quantise MODEL_DIR's model and write the generated C to --out."""
-    from .codegen import write_generated
+    from .api import generate as generate_c
     from .model import load_model
-    from .quantize import quantize
 
     inputs = [("the model", model_dir if model_dir.is_file() else model_dir / "model.json")]
     check_dir_output(out_dir, force, "--out", inputs)
-    fixed = quantize(load_model(model_dir), None if accumulator == "auto" else int(accumulator), where=str(model_dir))
-    write_generated(fixed, out_dir, force=force, option="--out", inputs=inputs)
+    fixed = generate_c(load_model(model_dir), out_dir, force, None if accumulator == "auto" else int(accumulator),
+                       "--out", str(model_dir), inputs)
     click.echo(f"generated {out_dir}: {fixed.n_prototypes} prototypes, feature shift {fixed.feature_shift}, "
                f"{fixed.accumulator_bits}-bit distance (bound {fixed.distance_bound})")
 
@@ -851,23 +726,10 @@ def verify(model_dir, source, fmt, no_qemu, json_out, quiet):
     any mismatch. The QEMU image is taken from MODEL_DIR/firmware (built
     if missing and the toolchain is there).
     """
-    from .native import load_native
-    from .reference import predict_stream
+    from .api import verify_dir
 
-    generated = model_dir / "generated"
-    fixed = _fixed_model_for(model_dir)
-    progress = Progress(quiet)
-    _, frames = _stream(source, fmt, fixed.channels)
-    progress(f"reference: {len(frames)} frames")
-    reference = predict_stream(fixed, frames)
-    report = {"frames": int(len(frames)), "targets": {}}
-    progress("native build (cffi)")
-    report["targets"]["native"] = _compare(reference, load_native(generated).run(frames))
-    if not no_qemu:
-        progress("QEMU image (mps2-an386)")
-        report["targets"]["qemu"] = _qemu_compare(model_dir, generated, frames, reference)
-    mismatches = sum(t.get("mismatches", 0) for t in report["targets"].values())
-    report["mismatches"] = mismatches
+    report = verify_dir(model_dir, source, fmt, not no_qemu, Progress(quiet))
+    mismatches = report["mismatches"]
     if json_out:
         click.echo(json.dumps(report, indent=1, sort_keys=True))
     else:
@@ -902,31 +764,6 @@ def include_dir():
     from .resources import data_dir
 
     click.echo(data_dir("firmware") / "core")
-
-
-def _compare(reference: np.ndarray, other: np.ndarray) -> dict:
-    n = min(len(reference), len(other))
-    bad = np.flatnonzero(reference[:n] != other[:n])
-    out = {"compared": int(n), "mismatches": int(len(bad) + abs(len(reference) - len(other)))}
-    if len(bad):
-        out["first_mismatch"] = int(bad[0])
-    return out
-
-
-def _qemu_compare(model_dir: Path, generated: Path, frames, reference) -> dict:
-    from .firmware import arm_toolchain_available, build_firmware, qemu_available
-    from .qemu import run_qemu
-
-    if not qemu_available():
-        return {"skipped": "qemu-system-arm is not installed"}
-    elf = model_dir / "firmware" / "myogen-qemu.elf"
-    if not elf.is_file():
-        if not arm_toolchain_available():
-            return {"skipped": "no QEMU image and arm-none-eabi-gcc is not installed"}
-        with tempfile.TemporaryDirectory() as tmp:
-            elf = Path(build_firmware(generated, Path(tmp), "qemu")["elf"])
-            return _compare(reference, run_qemu(elf, frames))
-    return _compare(reference, run_qemu(elf, frames))
 
 
 if __name__ == "__main__":  # pragma: no cover

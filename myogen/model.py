@@ -71,6 +71,42 @@ class Model:
         scale = self.gate.scale(mag, gesture)
         return gesture.astype(np.int64), scale
 
+    # -- the Python API (myogen.api; docs/python-api.md) -------------------
+    def save(self, out_dir, force: bool = False, firmware: bool = False):
+        """Write a model directory as `myogen train` does (model.json, generated/, firmware/ with ``firmware``).
+
+        Returns the integer model and the firmware summary.
+        """
+        from .api import save
+
+        return save(self, out_dir, force, firmware)
+
+    @classmethod
+    def load(cls, model_dir) -> "Model":
+        """The model of a directory written by :meth:`save` or `myogen train` (or of a model.json)."""
+        from .api import load
+
+        return load(model_dir)
+
+    def generate(self, out_dir, force: bool = False, accumulator: int | None = None):
+        """Write the generated C to ``out_dir``, as `myogen generate`; returns the integer model."""
+        from .api import generate
+
+        return generate(self, out_dir, force, accumulator)
+
+    def build(self, board: str = "qemu", out=None, force: bool = False, opt: str | None = None,
+              defines=()) -> dict:
+        """Build ``board``'s firmware image into ``out`` (arm-none-eabi-gcc); kind -> path."""
+        from .api import build
+
+        return build(self, board, out, force, opt, defines)
+
+    def verify(self, source, fmt: str = "auto", qemu: bool = True) -> dict:
+        """Reference vs native C (vs QEMU with ``qemu``) on ``source``: the `myogen verify --json` report."""
+        from .api import verify
+
+        return verify(self, source, fmt, qemu)
+
     # -- serialisation ---------------------------------------------------
     def to_dict(self) -> dict:
         return {
