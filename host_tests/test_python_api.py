@@ -63,11 +63,13 @@ def test_train_writes_what_the_cli_writes(tmp_path, model):
 
 
 def test_train_options(tmp_path):
-    quick = myogen.train(str(demo_path()), no_cv=True, gestures=["rest", "fist", "flexion"], reduction="lvq3",
+    messages: list[str] = []
+    quick = myogen.train(str(demo_path()), progress=messages.append, no_cv=True, gestures=["rest", "fist", "flexion"], reduction="lvq3",
                          prototypes=6, iterations=3)
     assert quick.gestures == ("rest", "fist", "flexion")
     assert quick.evaluation == {} and quick.parameters["reduction"] == "lvq3"
     assert quick.parameters["prototypes"] == 6 and quick.parameters["iterations"] == 3
+    assert messages[0] == "reading 1 source(s)" and messages[-1] == "fitting the final model on all data"
 
 
 @pytest.mark.parametrize("options, words", [
