@@ -183,3 +183,13 @@ def test_predict_with_the_reference_matches_the_cli(tmp_path, model):
     frames = np.load(demo_path())["emg"].astype(np.int8)
     out = predict_stream(model.generate(tmp_path / "c"), frames)
     assert rows[:200] == [f"{model.gestures[g]},{s}" for g, s in zip(out["gesture"][:200], out["scale_q15"][:200])]
+
+
+_MISSING_QEMU = missing_tools(BUILD_TOOLS + ("qemu-system-arm",))
+
+
+@pytest.mark.skipif(bool(_MISSING_QEMU), reason="missing on PATH: " + ", ".join(_MISSING_QEMU))
+def test_verify_on_qemu(model):
+    report = model.verify(demo_path())
+    assert report["targets"]["qemu"] == {"compared": report["frames"], "mismatches": 0}
+    assert report["mismatches"] == 0
