@@ -204,7 +204,7 @@ def test_demo_file_copied_to_two_folders_gives_identical_model(tmp_path):
 
 
 def test_provenance_names_are_relative_to_their_source(tmp_path):
-    from myogen.cli import _file_name, _source_name
+    from myogen.api import file_name as _file_name, source_name as _source_name
 
     session = tmp_path / "patient-anna" / "session"
     (session / "sub").mkdir(parents=True)

@@ -22,8 +22,8 @@ import click
 import numpy as np
 
 from . import __version__
-from .api import file_name as _file_name, load_recording as _load, provenance as _provenance  # noqa: F401 (tests)
-from .api import source_name as _source_name, stream as _stream, training_features as _features
+from .api import load_recording as _load, provenance as _provenance, source_name as _source_name
+from .api import stream as _stream, training_features as _features
 from .errors import MyogenError, ParameterError
 from .firmware import OPT_LEVELS
 from .limits import (MAX_FALSE_ACTIVATION, MAX_FEATURE_RATE_HZ, MAX_FRAMES, MAX_K, MAX_LINE_BYTES, MAX_PRESENTATIONS, MAX_PROTOTYPES,
