@@ -21,7 +21,12 @@ model: instructions per frame (mean/max/min), flash and static RAM
 (arm-none-eabi-size), stack (``-fstack-usage`` call tree and the measured
 high-water mark) and the bytes of the model tables in the image; then the
 (b)/(a) ratios and the cost targets of (a) and (c), met or not. It prints
-figures and asserts nothing (``--models`` picks a subset). (b) takes a few minutes: unicorn calls back once per basic
+figures and asserts nothing (``--models`` picks a subset).
+
+``--sweep`` instead trains every metric x normalisation at M = 7 and M = 48
+(DSM) and prints, for each, the worst and mean instructions per frame and the
+per-prototype slope ``(worst(48) - worst(7)) / 41`` (the cost of one more
+prototype in the search), with the M = 7 worst frame against the 350 target. (b) takes a few minutes: unicorn calls back once per basic
 block, and (b) runs ~8000 of them per frame.
 """
 
@@ -125,6 +130,44 @@ def measure(name: str, model_dir: Path, frames: np.ndarray, root: Path) -> dict:
     return report
 
 
+SWEEP_METRICS = ("euclidean", "manhattan", "chebyshev")
+SWEEP_NORMALIZATIONS = ("none", "l1", "l2", "max")
+SWEEP_PROTOTYPES = (7, 48)
+#: Worst-case instructions per frame every metric must stay under at M = 7 (issue 8).
+SWEEP_TARGET = 350
+
+
+def sweep(frames: np.ndarray, root: Path) -> dict:
+    """Worst/mean instructions per frame of every metric x normalisation at each M of SWEEP_PROTOTYPES."""
+    out = {}
+    for metric in SWEEP_METRICS:
+        for norm in SWEEP_NORMALIZATIONS:
+            row = {}
+            for m in SWEEP_PROTOTYPES:
+                name = f"{metric}-{norm}-M{m}"
+                print(f"{name}: training, building, emulating {len(frames)} frames ...", file=sys.stderr)
+                model_dir = train(name, ["--metric", metric, "--normalize", norm, "--prototypes", str(m)], root)
+                r = measure(name, model_dir, frames, root)
+                row[m] = {"max": r["instructions_per_frame_max"], "mean": r["instructions_per_frame_mean"],
+                          "prototypes": r["prototypes"]}
+            lo, hi = (row[m] for m in SWEEP_PROTOTYPES)
+            row["slope_max"] = (hi["max"] - lo["max"]) / (hi["prototypes"] - lo["prototypes"])
+            row["slope_mean"] = (hi["mean"] - lo["mean"]) / (hi["prototypes"] - lo["prototypes"])
+            out[f"{metric}-{norm}"] = row
+    return out
+
+
+def _sweep_lines(table: dict) -> list[str]:
+    lo, hi = SWEEP_PROTOTYPES
+    lines = [f"{'metric-normalisation':<22} {'M=' + str(lo) + ' worst/mean':>18} {'M=' + str(hi) + ' worst/mean':>18}"
+             f" {'slope/proto':>12}  worst at M={lo} <= {SWEEP_TARGET}"]
+    for name, row in table.items():
+        a, b = row[lo], row[hi]
+        lines.append(f"{name:<22} {a['max']:>8} / {a['mean']:>7.1f} {b['max']:>8} / {b['mean']:>7.1f}"
+                     f" {row['slope_max']:>12.1f}  {'met' if a['max'] <= SWEEP_TARGET else 'NOT met'}")
+    return lines
+
+
 def _row(label: str, r: dict) -> list[str]:
     stack = f"{r['stack_measured_bytes']} B measured"
     if r.get("stack_myogen_step_static_bytes") is not None:
@@ -150,6 +193,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--models", default=",".join(MODELS),
                    help=f"comma-separated subset of {', '.join(MODELS)} (default: all; knn takes minutes)")
+    p.add_argument("--sweep", action="store_true",
+                   help="every metric x normalisation at M = 7 and 48: worst/mean instructions, per-prototype slope")
     args = p.parse_args(argv)
     chosen = [m for m in args.models.split(",") if m]
     unknown = [m for m in chosen if m not in MODELS]
@@ -157,6 +202,22 @@ def main(argv=None) -> int:
         p.error(f"--models: unknown model {unknown[0] if unknown else '(none given)'}; choose from {', '.join(MODELS)}")
 
     frames = np.load(demo_path())["emg"][: args.n_frames]
+    if args.sweep:
+        try:
+            with tempfile.TemporaryDirectory(prefix="myogen-cost-") as tmp:
+                root = args.keep.resolve() if args.keep else Path(tmp)
+                root.mkdir(parents=True, exist_ok=True)
+                table = sweep(frames, root)
+        except MyogenError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        if args.json:
+            print(json.dumps({"sweep": {k: {str(m): v for m, v in row.items()} for k, row in table.items()}},
+                             indent=1, sort_keys=True))
+        else:
+            print("\n".join([f"MK22 image (-O2), {len(frames)} frames of {demo_path().name}, instructions per frame",
+                              ""] + _sweep_lines(table)))
+        return 0
     reports = {}
     try:
         with tempfile.TemporaryDirectory(prefix="myogen-cost-") as tmp:

@@ -24,6 +24,12 @@ checks it, from the same predicates the template uses):
 * ``dot_product_search`` with and without ``fast_pack`` (features packed
   straight from the envelopes), and the SSUB16 loop with an odd channel
   count (its scalar tail);
+* manhattan and chebyshev on SSUB16 lanes (``lane_difference_search``: the
+  SEL/SMLAD(D) C path of the -O2 and -O0 builds, which clang takes too), with
+  an odd channel count (the scalar tail) and the 64-bit accumulator; at -O2
+  with GCC, manhattan with an even channel count <= 8 and M <= 16 is the
+  hand-scheduled block (``manhattan_asm_search``), its query packed from the
+  envelopes (``fast_pack``) or from v;
 * the 64-bit accumulator for every metric, and SMLALD at ``-O0``;
 * channel layouts: 4 (one word of samples in the assembly filter), 5, 8,
   12 and 16 (``asm_filter`` off; the scaled-sum gate of 4, 8 and 16
@@ -119,6 +125,9 @@ VARIANTS = [
     Variant("O0-euclidean-acc64", accumulator=64, opt="-O0"),
     Variant("O0-manhattan-max", metric="manhattan", normalization="max", opt="-O0"),
     Variant("O0-euclidean-l1-5ch", normalization="l1", channels=5, opt="-O0"),
+    Variant("O0-chebyshev-none", metric="chebyshev", opt="-O0"),
+    Variant("O0-manhattan-l2-5ch", metric="manhattan", normalization="l2", channels=5, opt="-O0"),
+    Variant("O0-chebyshev-acc64-5ch", metric="chebyshev", accumulator=64, channels=5, opt="-O0"),
     # -DMYOGEN_PORTABLE on the M4
     Variant("portable-euclidean-none", portable=True),
     Variant("portable-euclidean-l1-M17", normalization="l1", prototypes=17, portable=True),
@@ -128,6 +137,10 @@ VARIANTS = [
     # channel layouts
     Variant("euclidean-none-4ch", channels=4),
     Variant("euclidean-l1-5ch", normalization="l1", channels=5),
+    Variant("manhattan-none-5ch", metric="manhattan", channels=5),
+    Variant("manhattan-none-4ch-M16", metric="manhattan", channels=4, prototypes=16),
+    Variant("manhattan-l2-6ch-M3", metric="manhattan", normalization="l2", channels=6, prototypes=3),
+    Variant("chebyshev-l1-5ch", metric="chebyshev", normalization="l1", channels=5),
     Variant("euclidean-none-12ch", channels=12),
     Variant("manhattan-l2-12ch-M20", metric="manhattan", normalization="l2", channels=12, prototypes=20),
     Variant("chebyshev-max-16ch", metric="chebyshev", normalization="max", channels=16),
@@ -248,7 +261,7 @@ def template_paths(v: Variant, fixed: FixedModel) -> dict:
     b0, _, b2, c1, c2 = fixed.coefficients
     unroll = fixed.n_prototypes <= 16
     fast_pack = (fixed.normalization == "none" and not fixed.features_need_saturation
-                 and fixed.dot_product_search and fixed.feature_shift >= 16)
+                 and (fixed.dot_product_search or fixed.manhattan_asm_search) and fixed.feature_shift >= 16)
     return {
         "build": v.build,
         "metric": fixed.metric,
@@ -259,6 +272,8 @@ def template_paths(v: Variant, fixed: FixedModel) -> dict:
         "unroll": unroll,
         "peel": None if unroll or not fixed.dot_product_search else (1 if fixed.n_prototypes % 2 else 2),
         "dot_product_search": fixed.dot_product_search,
+        "lane_difference_search": fixed.lane_difference_search,
+        "manhattan_asm_search": fixed.manhattan_asm_search,
         "fast_pack": fast_pack,
         "saturation": fixed.features_need_saturation,
         "sum29": fixed.scaled_sum_gate,
@@ -293,6 +308,15 @@ def required_paths() -> list[dict]:
         {"build": "asm", "dot_product_search": True, "fast_pack": False},
         {"build": "asm", "metric": "euclidean", "dot_product_search": False, "odd_channels": True},
         {"build": "dsp-c", "metric": "euclidean", "odd_channels": True},
+        # manhattan/chebyshev on SSUB16 lanes (the DSP C path of every M4 build but the portable one)
+        *({"build": b, "metric": m, "lane_difference_search": True, "odd_channels": odd}
+          for b in ("asm", "dsp-c") for m in ("manhattan", "chebyshev") for odd in (False, True)),
+        {"build": "dsp-c", "lane_difference_search": True, "accumulator": 64},
+        {"build": "portable", "metric": "manhattan"}, {"build": "portable", "metric": "chebyshev"},
+        # the hand-scheduled manhattan block, with q packed from the envelopes and from v
+        {"build": "asm", "manhattan_asm_search": True, "fast_pack": True},
+        {"build": "asm", "manhattan_asm_search": True, "fast_pack": False},
+        {"build": "asm", "metric": "manhattan", "manhattan_asm_search": False, "unroll": False},
         {"build": "asm", "saturation": True}, {"build": "asm", "saturation": False},
         {"build": "asm", "asm_filter": True, "high_word": False},
         {"build": "asm", "asm_filter": False, "divided_magnitude": True, "sum29": False},

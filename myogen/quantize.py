@@ -189,6 +189,33 @@ class FixedModel:
                 and 2 * self.vmax <= INT16_MAX and 2 * self.vmin >= INT16_MIN
                 and self.channels * peak * peak <= INT32_MAX)
 
+    @property
+    def lane_difference_search(self) -> bool:
+        """Whether the Cortex-M4 1-NN of manhattan/chebyshev takes two channels a word (SSUB16).
+
+        Every difference ``v - w`` fits an int16 lane (``|v - w| <= VMAX - VMIN
+        <= 32767``, proved by the feature format), so SSUB16 gives two exact
+        differences and its GE flags their signs: manhattan multiplies each
+        lane by its sign (+1/-1 chosen by SEL) in one SMLAD(D), chebyshev takes
+        ``|e|`` by SEL between ``e`` and ``-e`` and the lane-wise maximum by
+        SEL again. The accumulator is the quantiser's (SMLAD for 32 bits,
+        SMLALD for 64).
+        """
+        return self.metric in ("manhattan", "chebyshev") and self.max_difference <= INT16_MAX
+
+    @property
+    def manhattan_asm_search(self) -> bool:
+        """Whether GCC's Cortex-M4 build runs the manhattan 1-NN as one hand-scheduled block.
+
+        Per prototype: LDRD the row, per word SSUB16, SEL of the sign (+1/-1)
+        and SMUAD/SMLAD, then a compare and two conditional moves (no loop, no
+        spill). Needs :attr:`lane_difference_search`, the 32-bit accumulator,
+        an even channel count of at most 8 (the query in four registers) and
+        at most 16 prototypes (unrolled, immediate offsets and indices).
+        """
+        return (self.lane_difference_search and self.metric == "manhattan" and self.accumulator_bits == 32
+                and self.channels % 2 == 0 and self.channels <= 8 and self.n_prototypes <= 16)
+
     def prototype_array(self) -> np.ndarray:
         return np.asarray(self.prototypes, dtype=np.int64).reshape(self.n_prototypes, self.channels)
 
