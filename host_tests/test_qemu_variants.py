@@ -27,8 +27,8 @@ checks it, from the same predicates the template uses):
 * manhattan and chebyshev on SSUB16 lanes (``lane_difference_search``: the
   SEL/SMLAD(D) C path of the -O2 and -O0 builds, which clang takes too), with
   an odd channel count (the scalar tail) and the 64-bit accumulator; at -O2
-  with GCC, manhattan with an even channel count <= 8 and M <= 16 is the
-  hand-scheduled block (``manhattan_asm_search``), its query packed from the
+  with GCC, manhattan and chebyshev with an even channel count <= 8 and
+  M <= 16 are the hand-scheduled block (``lane_asm_search``), its query packed from the
   envelopes (``fast_pack``) or from v;
 * the 64-bit accumulator for every metric, and SMLALD at ``-O0``;
 * channel layouts: 4 (one word of samples in the assembly filter), 5, 8,
@@ -140,6 +140,7 @@ VARIANTS = [
     Variant("manhattan-none-5ch", metric="manhattan", channels=5),
     Variant("manhattan-none-4ch-M16", metric="manhattan", channels=4, prototypes=16),
     Variant("manhattan-l2-6ch-M3", metric="manhattan", normalization="l2", channels=6, prototypes=3),
+    Variant("chebyshev-none-6ch-M16", metric="chebyshev", channels=6, prototypes=16),
     Variant("chebyshev-l1-5ch", metric="chebyshev", normalization="l1", channels=5),
     Variant("euclidean-none-12ch", channels=12),
     Variant("manhattan-l2-12ch-M20", metric="manhattan", normalization="l2", channels=12, prototypes=20),
@@ -261,7 +262,7 @@ def template_paths(v: Variant, fixed: FixedModel) -> dict:
     b0, _, b2, c1, c2 = fixed.coefficients
     unroll = fixed.n_prototypes <= 16
     fast_pack = (fixed.normalization == "none" and not fixed.features_need_saturation
-                 and (fixed.dot_product_search or fixed.manhattan_asm_search) and fixed.feature_shift >= 16)
+                 and (fixed.dot_product_search or fixed.lane_asm_search) and fixed.feature_shift >= 16)
     return {
         "build": v.build,
         "metric": fixed.metric,
@@ -273,7 +274,7 @@ def template_paths(v: Variant, fixed: FixedModel) -> dict:
         "peel": None if unroll or not fixed.dot_product_search else (1 if fixed.n_prototypes % 2 else 2),
         "dot_product_search": fixed.dot_product_search,
         "lane_difference_search": fixed.lane_difference_search,
-        "manhattan_asm_search": fixed.manhattan_asm_search,
+        "lane_asm_search": fixed.lane_asm_search,
         "fast_pack": fast_pack,
         "saturation": fixed.features_need_saturation,
         "sum29": fixed.scaled_sum_gate,
@@ -314,9 +315,12 @@ def required_paths() -> list[dict]:
         {"build": "dsp-c", "lane_difference_search": True, "accumulator": 64},
         {"build": "portable", "metric": "manhattan"}, {"build": "portable", "metric": "chebyshev"},
         # the hand-scheduled manhattan block, with q packed from the envelopes and from v
-        {"build": "asm", "manhattan_asm_search": True, "fast_pack": True},
-        {"build": "asm", "manhattan_asm_search": True, "fast_pack": False},
-        {"build": "asm", "metric": "manhattan", "manhattan_asm_search": False, "unroll": False},
+        {"build": "asm", "lane_asm_search": True, "fast_pack": True},
+        {"build": "asm", "lane_asm_search": True, "fast_pack": False},
+        {"build": "asm", "metric": "manhattan", "lane_asm_search": False, "unroll": False},
+        {"build": "asm", "metric": "chebyshev", "lane_asm_search": True, "fast_pack": True},
+        {"build": "asm", "metric": "chebyshev", "lane_asm_search": True, "fast_pack": False},
+        {"build": "asm", "metric": "chebyshev", "lane_asm_search": False, "unroll": False},
         {"build": "asm", "saturation": True}, {"build": "asm", "saturation": False},
         {"build": "asm", "asm_filter": True, "high_word": False},
         {"build": "asm", "asm_filter": False, "divided_magnitude": True, "sum29": False},

@@ -204,16 +204,18 @@ class FixedModel:
         return self.metric in ("manhattan", "chebyshev") and self.max_difference <= INT16_MAX
 
     @property
-    def manhattan_asm_search(self) -> bool:
-        """Whether GCC's Cortex-M4 build runs the manhattan 1-NN as one hand-scheduled block.
+    def lane_asm_search(self) -> bool:
+        """Whether GCC's Cortex-M4 build runs the manhattan/chebyshev 1-NN as one hand-scheduled block.
 
-        Per prototype: LDRD the row, per word SSUB16, SEL of the sign (+1/-1)
-        and SMUAD/SMLAD, then a compare and two conditional moves (no loop, no
-        spill). Needs :attr:`lane_difference_search`, the 32-bit accumulator,
-        an even channel count of at most 8 (the query in four registers) and
-        at most 16 prototypes (unrolled, immediate offsets and indices).
+        Per prototype: LDRD the row, per word SSUB16 and SEL (manhattan: the
+        sign +1/-1 into SMUAD/SMLAD; chebyshev: |e| by SEL between e and -e,
+        the lane-wise maximum by SSUB16 + SEL, the larger lane at the end),
+        then a compare and two conditional moves (no loop, no spill). Needs
+        :attr:`lane_difference_search`, the 32-bit accumulator, an even
+        channel count of at most 8 (the query in four registers) and at most
+        16 prototypes (unrolled, immediate offsets and indices).
         """
-        return (self.lane_difference_search and self.metric == "manhattan" and self.accumulator_bits == 32
+        return (self.lane_difference_search and self.accumulator_bits == 32
                 and self.channels % 2 == 0 and self.channels <= 8 and self.n_prototypes <= 16)
 
     def prototype_array(self) -> np.ndarray:
