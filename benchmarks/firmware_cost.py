@@ -23,10 +23,12 @@ high-water mark) and the bytes of the model tables in the image; then the
 (b)/(a) ratios and the cost targets of (a) and (c), met or not. It prints
 figures and asserts nothing (``--models`` picks a subset).
 
-``--sweep`` instead trains every metric x normalisation at M = 7 and M = 48
+``--sweep`` instead trains every metric x normalisation at M = 7, 16 and 48
 (DSM) and prints, for each, the worst and mean instructions per frame and the
 per-prototype slope ``(worst(48) - worst(7)) / 41`` (the cost of one more
-prototype in the search), with the M = 7 worst frame against the 350 target. (b) takes a few minutes: unicorn calls back once per basic
+prototype in the search), split at M = 16 (up to it the search is unrolled,
+above it a loop), with the M = 7 worst frame against the 350 target
+(``--n-frames 8000``: about 2.5 min). (b) takes a few minutes: unicorn calls back once per basic
 block, and (b) runs ~8000 of them per frame.
 """
 
@@ -132,7 +134,8 @@ def measure(name: str, model_dir: Path, frames: np.ndarray, root: Path) -> dict:
 
 SWEEP_METRICS = ("euclidean", "manhattan", "chebyshev")
 SWEEP_NORMALIZATIONS = ("none", "l1", "l2", "max")
-SWEEP_PROTOTYPES = (7, 48)
+#: 7 and 48 as issue 8 asks; 16, the largest unrolled search, splits the slope into its two code shapes.
+SWEEP_PROTOTYPES = (7, 16, 48)
 #: Worst-case instructions per frame every metric must stay under at M = 7 (issue 8).
 SWEEP_TARGET = 350
 
@@ -150,21 +153,26 @@ def sweep(frames: np.ndarray, root: Path) -> dict:
                 r = measure(name, model_dir, frames, root)
                 row[m] = {"max": r["instructions_per_frame_max"], "mean": r["instructions_per_frame_mean"],
                           "prototypes": r["prototypes"]}
-            lo, hi = (row[m] for m in SWEEP_PROTOTYPES)
+            lo, mid, hi = (row[m] for m in SWEEP_PROTOTYPES)
             row["slope_max"] = (hi["max"] - lo["max"]) / (hi["prototypes"] - lo["prototypes"])
             row["slope_mean"] = (hi["mean"] - lo["mean"]) / (hi["prototypes"] - lo["prototypes"])
+            # M <= 16: the unrolled search; above: the loop
+            row["slope_max_unrolled"] = (mid["max"] - lo["max"]) / (mid["prototypes"] - lo["prototypes"])
+            row["slope_max_loop"] = (hi["max"] - mid["max"]) / (hi["prototypes"] - mid["prototypes"])
             out[f"{metric}-{norm}"] = row
     return out
 
 
 def _sweep_lines(table: dict) -> list[str]:
-    lo, hi = SWEEP_PROTOTYPES
-    lines = [f"{'metric-normalisation':<22} {'M=' + str(lo) + ' worst/mean':>18} {'M=' + str(hi) + ' worst/mean':>18}"
-             f" {'slope/proto':>12}  worst at M={lo} <= {SWEEP_TARGET}"]
+    lo, mid, hi = SWEEP_PROTOTYPES
+    lines = [f"{'metric-normalisation':<22}" + "".join(f" {'M=%d worst/mean' % m:>18}" for m in SWEEP_PROTOTYPES)
+             + f" {'slope %d-%d' % (lo, hi):>10} {'%d-%d' % (lo, mid):>6} {'%d-%d' % (mid, hi):>6}"
+             f"  worst at M={lo} <= {SWEEP_TARGET}",
+             "(slope: worst-frame instructions per extra prototype; M <= 16 is the unrolled search, above it a loop)"]
     for name, row in table.items():
-        a, b = row[lo], row[hi]
-        lines.append(f"{name:<22} {a['max']:>8} / {a['mean']:>7.1f} {b['max']:>8} / {b['mean']:>7.1f}"
-                     f" {row['slope_max']:>12.1f}  {'met' if a['max'] <= SWEEP_TARGET else 'NOT met'}")
+        lines.append(f"{name:<22}" + "".join(f" {row[m]['max']:>8} / {row[m]['mean']:>7.1f}" for m in SWEEP_PROTOTYPES)
+                     + f" {row['slope_max']:>10.1f} {row['slope_max_unrolled']:>6.1f} {row['slope_max_loop']:>6.1f}"
+                     f"  {'met' if row[lo]['max'] <= SWEEP_TARGET else 'NOT met'}")
     return lines
 
 
