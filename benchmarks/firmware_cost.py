@@ -51,8 +51,8 @@ from myogen.importers import demo_path
 from myogen.quantize import FixedModel
 
 MODELS = {
-    "dsm7": ("(a) DSM, M = 7, paper's gate (rule gain)", ["--prototypes", "7"]),
-    "knn": ("(b) no reduction (plain kNN)", ["--reduction", "none"]),
+    "dsm7": ("(a) DSM, M = 7, paper's gate (rule gain)", ["--prototypes", "7", "--rule", "gain"]),
+    "knn": ("(b) no reduction (plain kNN), paper's gate", ["--reduction", "none", "--rule", "gain"]),
     "pg4": ("(c) per-gesture thresholds, 4 rest prototypes", None),  # fitted in-process: decision_model
 }
 
@@ -109,12 +109,13 @@ def decision_model(name: str, root: Path) -> Path:
 
 def table_bytes(elf: Path) -> tuple[int, dict]:
     """Bytes of the model's tables in the image: its myogen_* data objects
-    (the application's own myogen_app_* excluded) plus the filter coefficients
-    when they are code literals."""
+    (the application's own myogen_app_* and the model-id string, which
+    identifies the image rather than describing the model, excluded) plus the
+    filter coefficients when they are code literals."""
     symbols = bench.Cortex_M4(elf).symbols
     tables = {name: size for name, (_, size) in symbols.items()
               if name.startswith("myogen_") and not name.startswith("myogen_app_")
-              and name not in ("myogen_init", "myogen_step")}
+              and name not in ("myogen_init", "myogen_step", "myogen_model_id")}
     if "myogen_biquad" not in tables:
         tables["coefficients (literals in myogen_step, at most)"] = COEFFICIENT_BYTES
     return sum(tables.values()), tables
