@@ -81,3 +81,17 @@ def make_stream(seed: int = 0, n: int = 5000, channels: int = 8) -> np.ndarray:
             amp = rng.uniform(0, 128, channels)
             parts.append(np.clip(np.rint(rng.normal(0, 1, (length, channels)) * amp), -128, 127))
     return np.concatenate(parts)[:n].astype(np.int8)
+
+
+def native_equals_reference(tmp_path, fixed, frames: np.ndarray) -> np.ndarray:
+    """Generate ``fixed``'s C, build it natively and assert it equals the reference on ``frames``, bit for bit."""
+    from myogen.codegen import write_generated
+    from myogen.native import load_native
+    from myogen.reference import predict_stream
+
+    gen = write_generated(fixed, tmp_path / f"gen-{fixed.fingerprint()[:12]}")
+    ref = predict_stream(fixed, frames)
+    nat = load_native(gen).run(frames)
+    bad = np.flatnonzero(ref != nat)
+    assert bad.size == 0, f"first mismatch at frame {bad[0]}: reference {ref[bad[0]]} native {nat[bad[0]]}"
+    return ref

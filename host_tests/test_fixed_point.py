@@ -13,30 +13,21 @@ from hypothesis import strategies as st
 from myogen.codegen import render, write_generated
 from myogen.envelope import INPUT_SHIFT
 from myogen.errors import DataError, ParameterError
-from myogen.native import build_host_runner, load_native, run_host_runner
-from myogen.quantize import FixedModel, quantize
+from myogen.native import build_host_runner, run_host_runner
+from myogen.quantize import quantize
 from myogen.reference import NO_PROTOTYPE, ReferencePredictor, c_div, isqrt_u32, predict_stream
 
-from synthetic import make_model, make_stream
+from synthetic import make_model, make_stream, native_equals_reference
 
 NORMALIZATIONS = ("none", "l1", "l2", "max")
 METRICS = ("euclidean", "manhattan", "chebyshev")
-
-
-def _native_equals_reference(tmp_path, fixed: FixedModel, frames: np.ndarray) -> np.ndarray:
-    gen = write_generated(fixed, tmp_path / f"gen-{fixed.fingerprint()[:12]}")
-    ref = predict_stream(fixed, frames)
-    nat = load_native(gen).run(frames)
-    bad = np.flatnonzero(ref != nat)
-    assert bad.size == 0, f"first mismatch at frame {bad[0]}: reference {ref[bad[0]]} native {nat[bad[0]]}"
-    return ref
 
 
 @pytest.mark.parametrize("normalization", NORMALIZATIONS)
 @pytest.mark.parametrize("metric", METRICS)
 def test_every_variant_is_bit_exact(tmp_path, normalization, metric):
     fixed = quantize(make_model(seed=3, metric=metric, normalization=normalization))
-    ref = _native_equals_reference(tmp_path, fixed, make_stream(seed=11, n=20000))
+    ref = native_equals_reference(tmp_path, fixed, make_stream(seed=11, n=20000))
     # the stream exercises both the gate and more than one gesture
     assert (ref["prototype"] == NO_PROTOTYPE).any()
     assert len(np.unique(ref["gesture"])) >= 2
@@ -45,7 +36,7 @@ def test_every_variant_is_bit_exact(tmp_path, normalization, metric):
 def test_64_bit_accumulator_variant_is_bit_exact(tmp_path):
     fixed = quantize(make_model(seed=4), accumulator_bits=64)
     assert fixed.accumulator_bits == 64 and fixed.distance_bound > 2**31
-    _native_equals_reference(tmp_path, fixed, make_stream(seed=5, n=10000))
+    native_equals_reference(tmp_path, fixed, make_stream(seed=5, n=10000))
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -68,12 +59,12 @@ def test_hypothesis_models_and_streams(
         normalization=normalization, gain=gain, rest_magnitude=rest_magnitude, extremes=extremes, ties=ties,
     )
     fixed = quantize(model, accumulator_bits=accumulator)
-    _native_equals_reference(tmp_path, fixed, make_stream(seed=seed, n=3000))
+    native_equals_reference(tmp_path, fixed, make_stream(seed=seed, n=3000))
 
 
 def test_ties_go_to_the_lowest_prototype_index(tmp_path):
     fixed = quantize(make_model(seed=8, ties=True, gain=0.0))
-    ref = _native_equals_reference(tmp_path, fixed, make_stream(seed=2, n=8000))
+    ref = native_equals_reference(tmp_path, fixed, make_stream(seed=2, n=8000))
     assert 1 not in set(ref["prototype"].tolist())  # prototype 1 duplicates 0 and never wins
     assert fixed.prototypes[0] == fixed.prototypes[1]
 
@@ -131,7 +122,7 @@ def test_gate_threshold_has_no_off_by_one():
 def test_full_scale_input_never_overflows_and_scales_to_one(tmp_path):
     fixed = quantize(make_model(seed=6, gain=0.5))
     frames = np.concatenate([np.full((3000, 8), -128), np.full((3000, 8), 127)]).astype(np.int8)
-    ref = _native_equals_reference(tmp_path, fixed, frames)
+    ref = native_equals_reference(tmp_path, fixed, frames)
     settled = ref[2000:3000]
     assert np.all(settled["magnitude"] == settled["magnitude"][0])
     assert abs(settled["magnitude"][0] / 2**INPUT_SHIFT - 128) < 0.01
@@ -250,7 +241,7 @@ def test_extreme_gate_values_give_constants_that_fit_and_agree(tmp_path, case):
     assert all(0 <= r < 2**32 for r in fixed.scale_recip)
     assert all(-(2**31) <= m < 2**31 for m in fixed.mmax_q23)
     frames = make_stream(seed=4, n=6000)
-    ref = _native_equals_reference(tmp_path, fixed, frames)
+    ref = native_equals_reference(tmp_path, fixed, frames)
     env = ReferencePredictor(fixed).envelope(frames)
     float_rest = gate.is_rest(magnitude(env / 2**INPUT_SHIFT))
     assert np.array_equal(ref["prototype"] == NO_PROTOTYPE, float_rest)

@@ -18,15 +18,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from learned_gate import SPREAD, demo_features, fitted_model, rest_heavy_labels, with_thresholds
-from myogen.codegen import render, write_generated
+from myogen.codegen import render
 from myogen.envelope import INPUT_SHIFT
 from myogen.errors import DataError
 from myogen.model import nearest_prototype
-from myogen.native import load_native
 from myogen.proportional import magnitude
 from myogen.quantize import FixedModel, _float_rest, quantize
-from myogen.reference import NO_PROTOTYPE, ReferencePredictor, predict_stream
-from synthetic import make_model, make_stream
+from myogen.reference import NO_PROTOTYPE, ReferencePredictor
+from synthetic import make_model, make_stream, native_equals_reference
 
 NORMALIZATIONS = ("none", "l1", "l2", "max")
 METRICS = ("euclidean", "manhattan", "chebyshev")
@@ -41,15 +40,6 @@ def _branches(fixed: FixedModel, frames: np.ndarray, out: np.ndarray) -> dict:
             "rest_prototype": int(np.sum(rest & ~none)),
             "own_threshold": int(np.sum(none & (total >= fixed.gate_sum))),
             "accepted": int(np.sum(~rest))}
-
-
-def _native_equals_reference(tmp_path, fixed: FixedModel, frames: np.ndarray) -> np.ndarray:
-    gen = write_generated(fixed, tmp_path / f"gen-{fixed.fingerprint()[:12]}")
-    ref = predict_stream(fixed, frames)
-    nat = load_native(gen).run(frames)
-    bad = np.flatnonzero(ref != nat)
-    assert bad.size == 0, f"first mismatch at frame {bad[0]}: reference {ref[bad[0]]} native {nat[bad[0]]}"
-    return ref
 
 
 def _hand_built(metric="euclidean", normalization="none", n_prototypes=10, seed=3):
@@ -156,7 +146,7 @@ def test_every_variant_is_bit_exact(tmp_path, metric, normalization):
     fixed = quantize(_hand_built(metric, normalization))
     assert fixed.per_gesture_gate
     frames = make_stream(seed=11, n=20000)
-    ref = _native_equals_reference(tmp_path, fixed, frames)
+    ref = native_equals_reference(tmp_path, fixed, frames)
     branches = _branches(fixed, frames, ref)
     assert all(n > 0 for n in branches.values()), branches
 
@@ -165,7 +155,7 @@ def test_every_variant_is_bit_exact(tmp_path, metric, normalization):
 def test_rest_prototypes_across_the_unroll_boundary(tmp_path, n_prototypes):
     fixed = quantize(_hand_built(n_prototypes=n_prototypes, seed=n_prototypes))
     frames = make_stream(seed=11, n=12000)
-    ref = _native_equals_reference(tmp_path, fixed, frames)
+    ref = native_equals_reference(tmp_path, fixed, frames)
     rest_protos = np.flatnonzero(np.asarray(fixed.prototype_gesture) == 0)
     assert len(rest_protos) == 4
     assert np.intersect1d(ref["prototype"], rest_protos).size  # a rest prototype wins, keeping its index
@@ -176,14 +166,14 @@ def test_64_bit_accumulator_is_bit_exact(tmp_path):
     fixed = quantize(_hand_built(seed=4), accumulator_bits=64)
     assert fixed.accumulator_bits == 64 and fixed.per_gesture_gate
     frames = make_stream(seed=5, n=10000)
-    assert all(n > 0 for n in _branches(fixed, frames, _native_equals_reference(tmp_path, fixed, frames)).values())
+    assert all(n > 0 for n in _branches(fixed, frames, native_equals_reference(tmp_path, fixed, frames)).values())
 
 
 def test_divided_magnitude_is_bit_exact(tmp_path):
     fixed = quantize(with_thresholds(make_model(seed=6, channels=5, n_prototypes=9), SPREAD,
                                      rest_heavy_labels(9, 6)))
     assert fixed.magnitude_shift is None and fixed.per_gesture_gate
-    _native_equals_reference(tmp_path, fixed, make_stream(seed=6, n=8000, channels=5))
+    native_equals_reference(tmp_path, fixed, make_stream(seed=6, n=8000, channels=5))
 
 
 # -- the demo with a fitted rule: fixed point decides as the float model ---------------------
@@ -203,7 +193,7 @@ def test_fitted_demo_model_has_the_studied_shape(demo):
 
 def test_fitted_demo_model_is_bit_exact_natively(tmp_path, demo):
     rec, _, fixed = demo
-    ref = _native_equals_reference(tmp_path, fixed, rec.emg.astype(np.int8))
+    ref = native_equals_reference(tmp_path, fixed, rec.emg.astype(np.int8))
     branches = _branches(fixed, rec.emg.astype(np.int8), ref)
     assert branches["rest_prototype"] > 0 and branches["own_threshold"] > 0 and branches["accepted"] > 0
 
@@ -303,4 +293,4 @@ def test_hypothesis_learned_decisions(tmp_path, seed, n_prototypes, n_rest, metr
         warnings.simplefilter("ignore")  # a threshold above every magnitude is warned about
         fixed = quantize(model, accumulator_bits=accumulator)
     assert fixed.per_gesture_gate == (len(set(thresholds)) > 1 and any(thresholds))
-    _native_equals_reference(tmp_path, fixed, make_stream(seed=seed, n=3000))
+    native_equals_reference(tmp_path, fixed, make_stream(seed=seed, n=3000))
